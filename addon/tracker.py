@@ -1,0 +1,230 @@
+"""Multi-face tracking as in the seed thesis: each frame's face box comes from the previous frame's landmarks.
+
+The detector runs only when needed: on the first frame, when there is no face, after a shot cut,
+when a tracked face is lost (presence drops or its box leaves the frame) and every
+``redetect_interval`` frames to pick up faces entering the shot. Track ids are stable: a face
+lost for a few frames and found again at the same place keeps its id; a shot cut ends every
+track. Per-frame results go into compact growable numpy buffers (memory flat in clip length).
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import pose as pose_mod
+from . import roi as roi_mod
+from .arkit import ARKIT_52
+from .detection import FULL_RANGE, SHORT_RANGE, Detection, FaceDetector, box_iou, weighted_nms
+from .estimators import Estimator, FaceObservation
+from .landmarker import FaceLandmarker
+from .tracks import N_LANDMARKS, Track
+
+
+@dataclass
+class TrackerOptions:
+    presence_threshold: float = 0.5
+    redetect_interval: int = 15      # frames between detector runs while faces are tracked
+    max_faces: int = 8
+    min_face_px: float = 24.0        # ignore faces smaller than this (landmark box side)
+    max_gap: int = 15                # frames a lost face may be missing and keep its id
+    revive_iou: float = 0.3
+    duplicate_iou: float = 0.5
+    full_range: bool = True          # also run the full-range detector (small / distant faces)
+    min_inside: float = 0.6          # fraction of a face box that must stay inside the frame
+
+
+class _Buffer:
+    """Column store that grows by doubling; rows are appended one frame at a time."""
+
+    SHAPES = {"frames": ((), np.int32), "box": ((4,), np.float32), "presence": ((), np.float32),
+              "detected": ((), bool), "landmarks": ((N_LANDMARKS, 3), np.float32),
+              "rotation": ((3,), np.float32), "translation": ((3,), np.float32),
+              "gaze": ((2, 2), np.float32), "coefficients": ((len(ARKIT_52),), np.float32)}
+
+    def __init__(self, capacity: int = 64):
+        self.n = 0
+        self.cols = {k: np.empty((capacity, *s), d) for k, (s, d) in self.SHAPES.items()}
+
+    def append(self, **row) -> None:
+        if self.n == len(self.cols["frames"]):
+            self.cols = {k: np.concatenate([v, np.empty_like(v)]) for k, v in self.cols.items()}
+        for k, v in row.items():
+            self.cols[k][self.n] = v
+        self.n += 1
+
+    def freeze(self, track_id: int) -> Track:
+        return Track(track_id, **{k: v[:self.n].copy() for k, v in self.cols.items()})
+
+
+@dataclass
+class _Live:
+    id: int
+    buffer: _Buffer
+    landmarks: np.ndarray          # last landmarks (image px)
+    last_frame: int
+    shot: int
+
+
+@dataclass
+class TrackerStats:
+    detector_frames: int = 0
+    seconds: dict = field(default_factory=lambda: {"detect": 0.0, "landmarks": 0.0, "estimate": 0.0,
+                                                   "pose": 0.0})
+
+
+class FaceTracker:
+    """Feed frames in order with ``update``; collect finished tracks with ``finish``."""
+
+    def __init__(self, estimator: Estimator, options: TrackerOptions | None = None):
+        self.opt = options or TrackerOptions()
+        self.estimator = estimator
+        self.landmarker = FaceLandmarker()
+        self.detectors = [FaceDetector(SHORT_RANGE)]
+        if self.opt.full_range:
+            self.detectors.append(FaceDetector(FULL_RANGE))
+        self.active: list[_Live] = []
+        self.dormant: list[_Live] = []
+        self.finished: list[Track] = []
+        self.next_id = 0
+        self.shot = 0
+        self.last_detect = -10**9
+        self.stats = TrackerStats()
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _end(self, live: _Live) -> None:
+        if live.buffer.n:
+            self.finished.append(live.buffer.freeze(live.id))
+
+    def _detect(self, image: np.ndarray) -> list[Detection]:
+        t0 = time.perf_counter()
+        found: list[Detection] = []
+        for det in self.detectors:
+            found.extend(det(image))
+        self.stats.detector_frames += 1
+        self.stats.seconds["detect"] += time.perf_counter() - t0
+        if len(found) > 1 and len(self.detectors) > 1:
+            boxes = np.array([d.box for d in found])
+            kps = np.array([d.keypoints for d in found])
+            scores = np.array([d.score for d in found])
+            found = weighted_nms(boxes, kps, scores, 0.3)
+        return found
+
+    def _landmarks(self, image, roi):
+        t0 = time.perf_counter()
+        res = self.landmarker(image, roi)
+        self.stats.seconds["landmarks"] += time.perf_counter() - t0
+        return res
+
+    def _usable(self, landmarks: np.ndarray, width: int, height: int) -> bool:
+        box = roi_mod.landmark_box(landmarks)
+        side = max(box[2] - box[0], box[3] - box[1])
+        return side >= self.opt.min_face_px and roi_mod.inside_fraction(box, width, height) >= self.opt.min_inside
+
+    # -- main step -------------------------------------------------------------------------------
+    def update(self, index: int, image: np.ndarray, cut: bool = False) -> None:
+        h, w = image.shape[:2]
+        opt = self.opt
+        if cut:
+            for live in self.active + self.dormant:
+                self._end(live)
+            self.active, self.dormant = [], []
+            self.shot += 1
+        # expire dormant tracks
+        keep = []
+        for live in self.dormant:
+            if index - live.last_frame > opt.max_gap:
+                self._end(live)
+            else:
+                keep.append(live)
+        self.dormant = keep
+
+        # 1. propagate tracked faces from their previous landmarks
+        observed: list[tuple[_Live, np.ndarray, float, bool, roi_mod.Roi]] = []
+        lost = False
+        for live in self.active:
+            roi = roi_mod.from_landmarks(live.landmarks)
+            res = self._landmarks(image, roi)
+            if res.presence >= opt.presence_threshold and self._usable(res.landmarks, w, h):
+                observed.append((live, res.landmarks, res.presence, False, roi))
+            else:
+                lost = True
+                self.dormant.append(live)
+        self.active = [o[0] for o in observed]
+
+        # 2. detect when needed
+        if cut or lost or not self.active or index - self.last_detect >= opt.redetect_interval:
+            self.last_detect = index
+            boxes = [roi_mod.landmark_box(o[1]) for o in observed]
+            for det in self._detect(image):
+                if len(observed) >= opt.max_faces:
+                    break
+                cx, cy = (det.box[0] + det.box[2]) / 2, (det.box[1] + det.box[3]) / 2
+                if any(b[0] <= cx <= b[2] and b[1] <= cy <= b[3] for b in boxes):
+                    continue  # already tracked
+                roi = roi_mod.from_detection(det.box, det.keypoints)
+                res = self._landmarks(image, roi)
+                if res.presence < opt.presence_threshold:
+                    continue
+                # second pass from the first landmarks: the crop the tracked frames will see
+                roi = roi_mod.from_landmarks(res.landmarks)
+                res = self._landmarks(image, roi)
+                if res.presence < opt.presence_threshold or not self._usable(res.landmarks, w, h):
+                    continue
+                box = roi_mod.landmark_box(res.landmarks)
+                if any(box_iou(box, b) > opt.duplicate_iou for b in boxes):
+                    continue
+                live = self._revive(box) or _Live(self._new_id(), _Buffer(), res.landmarks, index, self.shot)
+                self.active.append(live)
+                observed.append((live, res.landmarks, res.presence, True, roi))
+                boxes.append(box)
+
+        # 3. drop duplicates (two tracks converged on one face): keep the older id
+        observed.sort(key=lambda o: o[0].id)
+        kept: list = []
+        for o in observed:
+            box = roi_mod.landmark_box(o[1])
+            if any(box_iou(box, roi_mod.landmark_box(k[1])) > opt.duplicate_iou for k in kept):
+                self._end(o[0])
+                continue
+            kept.append(o)
+        self.active = [o[0] for o in kept]
+
+        # 4. per-face results
+        for live, lms, presence, detected, roi in kept:
+            t0 = time.perf_counter()
+            hp = pose_mod.head_pose(lms, w, h)
+            t1 = time.perf_counter()
+            coeffs = self.estimator.estimate(FaceObservation(image, lms, roi))
+            t2 = time.perf_counter()
+            self.stats.seconds["pose"] += t1 - t0
+            self.stats.seconds["estimate"] += t2 - t1
+            live.buffer.append(frames=index, box=roi_mod.landmark_box(lms), presence=presence, detected=detected,
+                               landmarks=lms, rotation=hp.rotation, translation=hp.translation, gaze=hp.gaze,
+                               coefficients=coeffs)
+            live.landmarks = lms
+            live.last_frame = index
+
+    def _new_id(self) -> int:
+        self.next_id += 1
+        return self.next_id - 1
+
+    def _revive(self, box: np.ndarray) -> _Live | None:
+        best, best_iou = None, self.opt.revive_iou
+        for live in self.dormant:
+            iou = box_iou(box, roi_mod.landmark_box(live.landmarks))
+            if live.shot == self.shot and iou > best_iou:
+                best, best_iou = live, iou
+        if best is not None:
+            self.dormant.remove(best)
+        return best
+
+    def finish(self) -> list[Track]:
+        for live in self.active + self.dormant:
+            self._end(live)
+        self.active, self.dormant = [], []
+        tracks = sorted(self.finished, key=lambda t: t.id)
+        for t in tracks:
+            t.coefficients = self.estimator.refine_track(t.coefficients, t.landmarks)
+        return tracks

@@ -1,0 +1,720 @@
+"""Convert the pretrained TFLite face models to ONNX, so the add-on only needs onnxruntime at run time.
+
+Development-only (never shipped): reads a ``.tflite`` flatbuffer with the ``tflite`` schema package and
+writes an ONNX model (opset 17, IR version 8) that is a drop-in replacement: the same input and output
+names, shapes and NHWC layouts as the TFLite model. Weights are folded to float32 constants at conversion
+time (float16 ``DEQUANTIZE`` and sparse ``DENSIFY`` never appear in the ONNX graph).
+
+Layout: TFLite is NHWC, ONNX convolutions and pooling are NCHW. Every TFLite tensor is tracked together
+with the axis permutation its ONNX value is stored in (``onnx_value = transpose(tflite_tensor, perm)``),
+so a run of convolutions stays NCHW end to end; a Transpose is only inserted where an op needs a layout
+the value is not in yet (RESHAPE, graph outputs, ...). Layout-aware ops (elementwise, CONCATENATION,
+MEAN/SUM, STRIDED_SLICE, PAD) remap their axes instead, and TRANSPOSE becomes a pure relabelling.
+
+Usage::
+
+    python training/tflite_to_onnx.py IN.tflite OUT.onnx   # convert one model
+    python training/tflite_to_onnx.py --all                # convert the five face models into models/
+    python training/tflite_to_onnx.py --bench              # time ONNX (onnxruntime) vs TFLite (ai-edge-litert)
+"""
+from __future__ import annotations
+
+import argparse
+import hashlib
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import onnx
+import tflite
+from onnx import TensorProto, helper, numpy_helper
+from tflite.ActivationFunctionType import ActivationFunctionType as Act
+from tflite.BuiltinOperator import BuiltinOperator
+from tflite.Padding import Padding
+from tflite.TensorType import TensorType
+
+ROOT = Path(__file__).resolve().parent.parent
+SOURCES = ROOT / ".cache" / "model_sources"
+MODELS = ROOT / "models"
+# The models converted by ``--all`` (TFLite file stem == ONNX file stem).
+FACE_MODELS = ("face_detector", "face_landmarks_detector", "face_blendshapes", "iris_landmark",
+               "face_detection_full_range_sparse")
+
+OPSET = 17
+IR_VERSION = 8
+NCHW = (0, 3, 1, 2)  # perm that stores an NHWC TFLite tensor as an NCHW ONNX value
+
+OP_NAMES = {v: k for k, v in vars(BuiltinOperator).items() if not k.startswith("_")}
+NUMPY_TYPES = {
+    TensorType.FLOAT32: np.float32, TensorType.FLOAT16: np.float16, TensorType.INT32: np.int32,
+    TensorType.INT64: np.int64, TensorType.INT8: np.int8, TensorType.UINT8: np.uint8,
+    TensorType.INT16: np.int16, TensorType.BOOL: np.bool_,
+}
+ONNX_TYPES = {np.dtype(np.float32): TensorProto.FLOAT, np.dtype(np.int32): TensorProto.INT32,
+              np.dtype(np.int64): TensorProto.INT64}
+
+
+def identity(rank: int) -> tuple[int, ...]:
+    return tuple(range(rank))
+
+
+def inverse(perm) -> tuple[int, ...]:
+    inv = [0] * len(perm)
+    for i, p in enumerate(perm):
+        inv[p] = i
+    return tuple(inv)
+
+
+def sanitize(name: str) -> str:
+    """A readable ONNX value name from a TFLite tensor name (which may join several names with ';')."""
+    name = name.split(";")[0]
+    return re.sub(r"[^A-Za-z0-9_./:\-]", "_", name) or "t"
+
+
+class Converter:
+    """One TFLite subgraph -> one ONNX graph. Handlers in ``OPS`` are small functions ``(conv, op)``."""
+
+    def __init__(self, data: bytes):
+        self.data = data
+        self.model = tflite.Model.GetRootAsModel(data, 0)
+        if self.model.SubgraphsLength() != 1:
+            raise NotImplementedError("only single-subgraph TFLite models are supported")
+        self.graph = self.model.Subgraphs(0)
+        self.tensors = [self.graph.Tensors(i) for i in range(self.graph.TensorsLength())]
+        self.shapes = [tuple(int(d) for d in t.ShapeAsNumpy()) if t.ShapeLength() else () for t in self.tensors]
+        self.consts: dict[int, np.ndarray] = {}  # tensor index -> constant value (TFLite layout)
+        for i, t in enumerate(self.tensors):
+            raw = self._buffer(t.Buffer())
+            if raw is not None and len(raw):
+                self.consts[i] = self._decode_constant(t, self.shapes[i], raw)
+        # tensor index -> {perm: ONNX value name}; the first entry is the tensor's "home" layout.
+        self.values: dict[int, dict[tuple[int, ...], str]] = {}
+        self.nodes: list[onnx.NodeProto] = []
+        self.initializers: list[onnx.TensorProto] = []
+        self.used_names: set[str] = set()
+
+    # ------------------------------------------------------------------ flatbuffer helpers
+    def _buffer(self, index: int):
+        buf = self.model.Buffers(index)
+        if buf is None:
+            return None
+        if buf.Offset() > 1:  # large models keep buffers after the flatbuffer
+            return np.frombuffer(self.data, np.uint8, count=buf.Size(), offset=buf.Offset())
+        return None if buf.DataIsNone() else buf.DataAsNumpy()
+
+    @staticmethod
+    def _decode_constant(tensor, shape, raw: np.ndarray) -> np.ndarray:
+        values = np.frombuffer(raw.tobytes(), dtype=NUMPY_TYPES[tensor.Type()])
+        if tensor.Sparsity() is not None:
+            return densify(values, shape, tensor.Sparsity())
+        return values.reshape(shape).copy()
+
+    def opcode(self, op) -> str:
+        code = self.model.OperatorCodes(op.OpcodeIndex())
+        return OP_NAMES.get(max(code.BuiltinCode(), code.DeprecatedBuiltinCode()), "CUSTOM")
+
+    @staticmethod
+    def options(op, cls):
+        table = op.BuiltinOptions()
+        opts = cls()
+        if table is None:
+            raise ValueError(f"missing {cls.__name__}")
+        opts.Init(table.Bytes, table.Pos)
+        return opts
+
+    # ------------------------------------------------------------------ ONNX value bookkeeping
+    def fresh(self, hint: str) -> str:
+        name, k = hint, 1
+        while name in self.used_names:
+            k += 1
+            name = f"{hint}_{k}"
+        self.used_names.add(name)
+        return name
+
+    def node(self, op_type: str, inputs: list[str], hint: str, n_out: int = 1, **attrs) -> list[str]:
+        outs = [self.fresh(hint if n_out == 1 else f"{hint}_{i}") for i in range(n_out)]
+        self.nodes.append(helper.make_node(op_type, inputs, outs, name=outs[0], **attrs))
+        return outs
+
+    def initializer(self, array: np.ndarray, hint: str) -> str:
+        name = self.fresh(hint)
+        array = np.ascontiguousarray(array)
+        if array.dtype == np.float64:
+            array = array.astype(np.float32)
+        self.initializers.append(numpy_helper.from_array(array, name))
+        return name
+
+    def const_int64(self, values, hint: str) -> str:
+        return self.initializer(np.asarray(values, dtype=np.int64), hint)
+
+    def name_of(self, idx: int) -> str:
+        return sanitize(self.tensors[idx].Name().decode())
+
+    def set(self, idx: int, name: str, perm) -> None:
+        self.values.setdefault(idx, {})[tuple(perm)] = name
+
+    def home(self, idx: int) -> tuple[int, ...]:
+        """The layout a tensor's value was produced in (constants: TFLite layout)."""
+        if idx in self.values:
+            return next(iter(self.values[idx]))
+        if idx in self.consts:
+            return identity(len(self.shapes[idx]))
+        raise KeyError(f"tensor {idx} ({self.name_of(idx)}) has no value yet")
+
+    def get(self, idx: int, perm=None) -> str:
+        """ONNX value name of tensor ``idx`` stored in layout ``perm`` (default: its home layout)."""
+        perm = self.home(idx) if perm is None else tuple(perm)
+        have = self.values.get(idx, {})
+        if perm in have:
+            return have[perm]
+        if idx in self.consts:  # constants are transposed at conversion time
+            name = self.initializer(np.transpose(self.consts[idx], perm), self.name_of(idx))
+        else:
+            src_perm, src = next(iter(have.items()))
+            name = self.transpose(src, src_perm, perm, self.shapes[idx], self.name_of(idx) + "_t")
+        self.set(idx, name, perm)
+        return name
+
+    def transpose(self, src: str, src_perm, perm, tfl_shape, hint: str) -> str:
+        """Emit the Transpose (or a Reshape when only size-1 axes move) from layout src_perm to perm."""
+        inv = inverse(src_perm)
+        rel = [inv[p] for p in perm]
+        target = [tfl_shape[p] for p in perm]
+        moving = [r for r in rel if tfl_shape[src_perm[r]] != 1]
+        if moving == sorted(moving):
+            return self.node("Reshape", [src, self.const_int64(target, hint + "_shape")], hint)[0]
+        return self.node("Transpose", [src], hint, perm=rel)[0]
+
+    def broadcast_operand(self, idx: int, perm, rank: int) -> str:
+        """Tensor ``idx`` made broadcast-compatible (TFLite numpy rules) with a rank-``rank`` value in ``perm``."""
+        shape = self.shapes[idx]
+        if len(shape) == rank:
+            return self.get(idx, perm)
+        full = (1,) * (rank - len(shape)) + shape
+        if idx in self.consts:
+            array = self.consts[idx].reshape(full).transpose(perm)
+            key = ("bcast", perm, rank)
+            cached = self.values.get(idx, {}).get(key)
+            if cached is None:
+                cached = self.initializer(array, self.name_of(idx))
+                self.values.setdefault(idx, {})[key] = cached
+            return cached
+        src = self.get(idx, identity(len(shape)))
+        hint = self.name_of(idx) + "_b"
+        reshaped = self.node("Reshape", [src, self.const_int64(full, hint + "_shape")], hint)[0]
+        return self.transpose(reshaped, identity(rank), perm, full, hint)
+
+    def activation(self, name: str, act: int, hint: str) -> str:
+        if act == Act.NONE:
+            return name
+        if act == Act.RELU:
+            return self.node("Relu", [name], hint + "_relu")[0]
+        if act in (Act.RELU6, Act.RELU_N1_TO_1):
+            lo, hi = (0.0, 6.0) if act == Act.RELU6 else (-1.0, 1.0)
+            bounds = [self.initializer(np.float32(v), hint + b) for v, b in ((lo, "_lo"), (hi, "_hi"))]
+            return self.node("Clip", [name, *bounds], hint + "_clip")[0]
+        if act == Act.TANH:
+            return self.node("Tanh", [name], hint + "_tanh")[0]
+        raise NotImplementedError(f"fused activation {act}")
+
+    # ------------------------------------------------------------------ driver
+    def convert(self) -> onnx.ModelProto:
+        g = self.graph
+        inputs, outputs = list(g.InputsAsNumpy()), list(g.OutputsAsNumpy())
+        graph_inputs = []
+        for idx in inputs:
+            name = self.tensors[idx].Name().decode()
+            self.used_names.add(name)
+            self.set(idx, name, identity(len(self.shapes[idx])))
+            graph_inputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, self.shapes[idx]))
+        out_names = [self.tensors[i].Name().decode() for i in outputs]
+        self.used_names.update(out_names)
+        for k in range(g.OperatorsLength()):
+            op = g.Operators(k)
+            opcode = self.opcode(op)
+            handler = OPS.get(opcode)
+            if handler is None:
+                raise NotImplementedError(f"TFLite op {opcode} (operator {k}) is not supported")
+            handler(self, op)
+        graph_outputs = []
+        for idx, name in zip(outputs, out_names):
+            value = self.get(idx, identity(len(self.shapes[idx])))
+            self.rename(value, name)
+            graph_outputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, self.shapes[idx]))
+        self.prune()
+        graph = helper.make_graph(self.nodes, "mimic_tflite_to_onnx", graph_inputs, graph_outputs, self.initializers)
+        model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", OPSET)],
+                                  producer_name="mimic.training.tflite_to_onnx", ir_version=IR_VERSION)
+        model.doc_string = f"converted from TFLite, sha256 {hashlib.sha256(self.data).hexdigest()}"
+        onnx.checker.check_model(model, full_check=True)
+        return model
+
+    def rename(self, old: str, new: str) -> None:
+        """Give a graph output its TFLite name: rename the producing node's output, or add an Identity."""
+        if old == new:
+            return
+        produced = any(old in n.output for n in self.nodes)
+        is_output_already = any(new in n.output for n in self.nodes)
+        if not produced or is_output_already:
+            self.nodes.append(helper.make_node("Identity", [old], [new], name=new))
+            return
+        for n in self.nodes:
+            for field in (n.input, n.output):
+                for i, v in enumerate(field):
+                    if v == old:
+                        field[i] = new
+
+    def prune(self) -> None:
+        """Drop nodes and initializers nothing uses (e.g. layouts materialized but not consumed)."""
+        needed = {self.tensors[i].Name().decode() for i in self.graph.OutputsAsNumpy()}
+        keep = []
+        for n in reversed(self.nodes):
+            if any(o in needed for o in n.output):
+                keep.append(n)
+                needed.update(n.input)
+        self.nodes = keep[::-1]
+        self.initializers = [t for t in self.initializers if t.name in needed]
+
+
+# ---------------------------------------------------------------------- sparse weights
+def _index_vector(kind: int, table) -> np.ndarray:
+    cls = {1: tflite.Int32Vector, 2: tflite.Uint16Vector, 3: tflite.Uint8Vector}[kind]
+    vec = cls()
+    vec.Init(table.Bytes, table.Pos)
+    return vec.ValuesAsNumpy().astype(np.int64)
+
+
+def densify(values: np.ndarray, shape: tuple[int, ...], sparsity) -> np.ndarray:
+    """Expand a TFLite sparse tensor (per-level DENSE / SPARSE_CSR metadata in traversal order, optional
+    block dimensions) into a dense array of ``shape``."""
+    order = [int(v) for v in sparsity.TraversalOrderAsNumpy()]
+    block_map = [int(v) for v in sparsity.BlockMapAsNumpy()] if sparsity.BlockMapLength() else []
+    rank = len(shape)
+    pos = np.zeros(1, np.int64)  # position of each partial path within the current level
+    coords = np.zeros((1, len(order)), np.int64)  # expanded-dimension coordinates of each path
+    block_size = {}
+    for level in range(sparsity.DimMetadataLength()):
+        meta = sparsity.DimMetadata(level)
+        dim = order[level]
+        if meta.Format() == 0:  # DENSE
+            size = meta.DenseSize()
+            if dim >= rank:
+                block_size[dim] = size
+            child = np.arange(size, dtype=np.int64)
+            coords = np.repeat(coords, size, axis=0)
+            coords[:, dim] = np.tile(child, len(pos))
+            pos = (pos[:, None] * size + child[None, :]).ravel()
+        else:  # SPARSE_CSR
+            segments = _index_vector(meta.ArraySegmentsType(), meta.ArraySegments())
+            indices = _index_vector(meta.ArrayIndicesType(), meta.ArrayIndices())
+            starts, counts = segments[pos], segments[pos + 1] - segments[pos]
+            new_pos = np.concatenate([np.arange(s, s + c) for s, c in zip(starts, counts)]) if len(pos) else pos
+            coords = np.repeat(coords, counts, axis=0)
+            coords[:, dim] = indices[new_pos]
+            pos = new_pos.astype(np.int64)
+    dense_coords = coords[:, :rank].copy()
+    for b, dim in enumerate(block_map):
+        dense_coords[:, dim] = dense_coords[:, dim] * block_size[rank + b] + coords[:, rank + b]
+    out = np.zeros(shape, values.dtype)
+    out[tuple(dense_coords.T)] = values[pos]
+    return out
+
+
+# ---------------------------------------------------------------------- op handlers
+def _io(op):
+    return [int(i) for i in op.InputsAsNumpy()], [int(i) for i in op.OutputsAsNumpy()]
+
+
+def _same_pads(in_hw, kernel, strides, dilations) -> list[int]:
+    """TFLite SAME padding (extra pixel at the end) as ONNX pads [top, left, bottom, right]."""
+    begin, end = [], []
+    for size, k, s, d in zip(in_hw, kernel, strides, dilations):
+        out = -(-size // s)
+        total = max((out - 1) * s + (k - 1) * d + 1 - size, 0)
+        begin.append(total // 2)
+        end.append(total - total // 2)
+    return begin + end
+
+
+def _conv_pads(padding: int, in_hw, kernel, strides, dilations) -> list[int]:
+    return _same_pads(in_hw, kernel, strides, dilations) if padding == Padding.SAME else [0, 0, 0, 0]
+
+
+def op_conv_2d(c: Converter, op, depthwise: bool = False):
+    (x, w, *rest), (y,) = _io(op)
+    bias = rest[0] if rest and rest[0] >= 0 else None
+    o = c.options(op, tflite.DepthwiseConv2DOptions if depthwise else tflite.Conv2DOptions)
+    n, h, wd, cin = c.shapes[x]
+    if w not in c.consts:
+        raise NotImplementedError("convolution with non-constant weights")
+    weights = c.consts[w].astype(np.float32)
+    if depthwise:  # [1, KH, KW, Cin*M] -> [Cin*M, 1, KH, KW], one group per input channel
+        kernel = weights.shape[1:3]
+        weights = weights[0].transpose(2, 0, 1)[:, None]
+        group = cin
+    else:  # [O, KH, KW, I] -> [O, I, KH, KW]; I < Cin means a grouped convolution
+        kernel = weights.shape[1:3]
+        group = cin // weights.shape[3]
+        weights = weights.transpose(0, 3, 1, 2)
+    strides = [o.StrideH(), o.StrideW()]
+    dilations = [o.DilationHFactor(), o.DilationWFactor()]
+    hint = c.name_of(y)
+    inputs = [c.get(x, NCHW), c.initializer(weights, hint + "_w")]
+    if bias is not None:
+        inputs.append(c.initializer(c.consts[bias].astype(np.float32), hint + "_b"))
+    out = c.node("Conv", inputs, hint, kernel_shape=list(kernel), strides=strides, dilations=dilations,
+                 pads=_conv_pads(o.Padding(), (h, wd), kernel, strides, dilations), group=group)[0]
+    c.set(y, c.activation(out, o.FusedActivationFunction(), hint), NCHW)
+
+
+def op_depthwise_conv_2d(c: Converter, op):
+    op_conv_2d(c, op, depthwise=True)
+
+
+def _pool(onnx_type: str):
+    def handler(c: Converter, op):
+        (x,), (y,) = _io(op)
+        o = c.options(op, tflite.Pool2DOptions)
+        kernel, strides = [o.FilterHeight(), o.FilterWidth()], [o.StrideH(), o.StrideW()]
+        extra = {"count_include_pad": 0} if onnx_type == "AveragePool" else {}
+        hint = c.name_of(y)
+        out = c.node(onnx_type, [c.get(x, NCHW)], hint, kernel_shape=kernel, strides=strides,
+                     pads=_conv_pads(o.Padding(), c.shapes[x][1:3], kernel, strides, [1, 1]), **extra)[0]
+        c.set(y, c.activation(out, o.FusedActivationFunction(), hint), NCHW)
+    return handler
+
+
+def _binary(onnx_type: str, options_cls=None):
+    """Elementwise op with TFLite (numpy) broadcasting, computed in the layout of its main operand."""
+    def handler(c: Converter, op):
+        (a, b), (y,) = _io(op)
+        rank = len(c.shapes[y])
+        # main operand: a full-rank non-constant input (its layout becomes the output's layout)
+        candidates = [i for i in (a, b) if i not in c.consts and len(c.shapes[i]) == rank] or [a]
+        main = next((i for i in candidates if len(c.home(i)) == rank and c.home(i) != identity(rank)),
+                    candidates[0])
+        perm = c.home(main) if len(c.shapes[main]) == rank else identity(rank)
+        hint = c.name_of(y)
+        ins = [c.broadcast_operand(i, perm, rank) for i in (a, b)]
+        if onnx_type == "SquaredDifference":
+            diff = c.node("Sub", ins, hint + "_diff")[0]
+            out = c.node("Mul", [diff, diff], hint)[0]
+        else:
+            out = c.node(onnx_type, ins, hint)[0]
+        if options_cls is not None:
+            out = c.activation(out, c.options(op, options_cls).FusedActivationFunction(), hint)
+        c.set(y, out, perm)
+    return handler
+
+
+def _unary(*onnx_types: str):
+    """Layout-agnostic elementwise op (a chain of single-input ONNX ops)."""
+    def handler(c: Converter, op):
+        (x,), (y,) = _io(op)
+        perm = c.home(x)
+        out = c.get(x, perm)
+        for t in onnx_types:
+            out = c.node(t, [out], c.name_of(y))[0]
+        c.set(y, out, perm)
+    return handler
+
+
+def op_relu6(c: Converter, op):
+    (x,), (y,) = _io(op)
+    c.set(y, c.activation(c.get(x), Act.RELU6, c.name_of(y)), c.home(x))
+
+
+def op_prelu(c: Converter, op):
+    (x, alpha), (y,) = _io(op)
+    perm, rank = c.home(x), len(c.shapes[x])
+    out = c.node("PRelu", [c.get(x, perm), c.broadcast_operand(alpha, perm, rank)], c.name_of(y))[0]
+    c.set(y, out, perm)
+
+
+def op_pad(c: Converter, op):
+    (x, pads, *rest), (y,) = _io(op)
+    perm = c.home(x)
+    p = c.consts[pads].astype(np.int64)
+    onnx_pads = [int(p[a, 0]) for a in perm] + [int(p[a, 1]) for a in perm]
+    inputs = [c.get(x, perm), c.const_int64(onnx_pads, c.name_of(y) + "_pads")]
+    if rest and rest[0] >= 0:  # PADV2 constant value
+        inputs.append(c.initializer(c.consts[rest[0]].astype(np.float32).reshape(()), c.name_of(y) + "_value"))
+    c.set(y, c.node("Pad", inputs, c.name_of(y), mode="constant")[0], perm)
+
+
+def op_reshape(c: Converter, op):
+    ins, (y,) = _io(op)
+    x = ins[0]
+    shape = c.shapes[y]
+    src = c.get(x, identity(len(c.shapes[x])))
+    out = c.node("Reshape", [src, c.const_int64(shape, c.name_of(y) + "_shape")], c.name_of(y))[0]
+    c.set(y, out, identity(len(shape)))
+
+
+def op_concatenation(c: Converter, op):
+    ins, (y,) = _io(op)
+    o = c.options(op, tflite.ConcatenationOptions)
+    rank = len(c.shapes[y])
+    axis = o.Axis() % rank
+    dynamic = [i for i in ins if i not in c.consts]
+    perm = c.home(dynamic[0]) if dynamic else identity(rank)
+    hint = c.name_of(y)
+    out = c.node("Concat", [c.get(i, perm) for i in ins], hint, axis=perm.index(axis))[0]
+    c.set(y, c.activation(out, o.FusedActivationFunction(), hint), perm)
+
+
+def _reduced_perm(perm, reduced_axes) -> tuple[int, ...]:
+    """Layout of a tensor after the TFLite axes ``reduced_axes`` were removed from a value in ``perm``."""
+    return tuple(a - sum(r < a for r in reduced_axes) for a in perm if a not in reduced_axes)
+
+
+def _reduce(onnx_type: str):
+    def handler(c: Converter, op):
+        (x, axes_idx), (y,) = _io(op)
+        keep = c.options(op, tflite.ReducerOptions).KeepDims()
+        rank = len(c.shapes[x])
+        axes = sorted({int(a) % rank for a in np.atleast_1d(c.consts[axes_idx])})
+        perm = c.home(x)
+        onnx_axes = sorted(perm.index(a) for a in axes)
+        hint = c.name_of(y)
+        if onnx_type == "ReduceSum":  # axes is an input since opset 13
+            out = c.node(onnx_type, [c.get(x, perm), c.const_int64(onnx_axes, hint + "_axes")], hint,
+                         keepdims=int(keep))[0]
+        else:
+            out = c.node(onnx_type, [c.get(x, perm)], hint, axes=onnx_axes, keepdims=int(keep))[0]
+        c.set(y, out, perm if keep else _reduced_perm(perm, axes))
+    return handler
+
+
+def op_transpose(c: Converter, op):
+    """Pure relabelling: the ONNX value stays as it is, only its recorded layout changes."""
+    (x, perm_idx), (y,) = _io(op)
+    tfl_perm = [int(v) for v in c.consts[perm_idx]]
+    inv = inverse(tfl_perm)
+    src_perm = c.home(x)
+    c.set(y, c.get(x, src_perm), tuple(inv[a] for a in src_perm))
+
+
+def op_strided_slice(c: Converter, op):
+    (x, b_idx, e_idx, s_idx), (y,) = _io(op)
+    o = c.options(op, tflite.StridedSliceOptions)
+    if o.EllipsisMask() or o.NewAxisMask():
+        raise NotImplementedError("STRIDED_SLICE with ellipsis_mask / new_axis_mask")
+    shape = c.shapes[x]
+    begin, end, strides = (c.consts[i].astype(np.int64) for i in (b_idx, e_idx, s_idx))
+    perm = c.home(x)
+    starts, ends, axes, steps, shrink = [], [], [], [], []
+    for a, size in enumerate(shape):
+        b, e, s = int(begin[a]), int(end[a]), int(strides[a])
+        if o.Offset():
+            e = b + e
+        if o.ShrinkAxisMask() >> a & 1:
+            b = b + size if b < 0 else b
+            start, stop, step = b, b + 1, 1
+            shrink.append(a)
+        else:
+            start, stop, step = slice(None if o.BeginMask() >> a & 1 else b,
+                                      None if o.EndMask() >> a & 1 else e, s).indices(size)
+            if step < 0 and stop < 0:
+                stop = -size - 1  # "before index 0" in ONNX's negative-index convention
+        if (start, stop, step) != (0, size, 1):
+            starts.append(start), ends.append(stop), axes.append(perm.index(a)), steps.append(step)
+    hint = c.name_of(y)
+    out = c.get(x, perm)
+    if axes:
+        out = c.node("Slice", [out, c.const_int64(starts, hint + "_starts"), c.const_int64(ends, hint + "_ends"),
+                               c.const_int64(axes, hint + "_axes"), c.const_int64(steps, hint + "_steps")], hint)[0]
+    if shrink:
+        squeeze = sorted(perm.index(a) for a in shrink)
+        out = c.node("Squeeze", [out, c.const_int64(squeeze, hint + "_sq")], hint)[0]
+        perm = _reduced_perm(perm, shrink)
+    elif not axes:
+        out = c.node("Identity", [out], hint)[0]
+    c.set(y, out, perm)
+
+
+def op_depth_to_space(c: Converter, op):
+    (x,), (y,) = _io(op)
+    block = c.options(op, tflite.DepthToSpaceOptions).BlockSize()
+    # TF's NHWC depth layout (block_row, block_col, channel) is ONNX's "DCR" mode.
+    c.set(y, c.node("DepthToSpace", [c.get(x, NCHW)], c.name_of(y), blocksize=block, mode="DCR")[0], NCHW)
+
+
+def op_space_to_depth(c: Converter, op):
+    (x,), (y,) = _io(op)
+    block = c.options(op, tflite.SpaceToDepthOptions).BlockSize()
+    c.set(y, c.node("SpaceToDepth", [c.get(x, NCHW)], c.name_of(y), blocksize=block)[0], NCHW)
+
+
+def op_resize_bilinear(c: Converter, op):
+    (x, size_idx), (y,) = _io(op)
+    o = c.options(op, tflite.ResizeBilinearOptions)
+    if o.AlignCorners():
+        mode = "align_corners"
+    elif o.HalfPixelCenters():
+        mode = "half_pixel"
+    else:
+        mode = "asymmetric"
+    n, _, _, ch = c.shapes[x]
+    oh, ow = (int(v) for v in c.consts[size_idx])
+    hint = c.name_of(y)
+    out = c.node("Resize", [c.get(x, NCHW), "", "", c.const_int64([n, ch, oh, ow], hint + "_sizes")], hint,
+                 mode="linear", coordinate_transformation_mode=mode)[0]
+    c.set(y, out, NCHW)
+
+
+def op_dequantize(c: Converter, op):
+    (x,), (y,) = _io(op)
+    if x not in c.consts:
+        if c.tensors[x].Type() != TensorType.FLOAT16:
+            raise NotImplementedError("DEQUANTIZE of a non-constant quantized tensor")
+        perm = c.home(x)
+        c.set(y, c.node("Cast", [c.get(x, perm)], c.name_of(y), to=TensorProto.FLOAT)[0], perm)
+        return
+    value = c.consts[x]
+    q = c.tensors[x].Quantization()
+    if value.dtype != np.float16 and q is not None and q.ScaleLength():
+        scale, zero = q.ScaleAsNumpy().astype(np.float32), q.ZeroPointAsNumpy().astype(np.float32)
+        bshape = [1] * value.ndim
+        if scale.size > 1:
+            bshape[q.QuantizedDimension()] = -1
+        value = (value.astype(np.float32) - zero.reshape(bshape)) * scale.reshape(bshape)
+    c.consts[y] = value.astype(np.float32)
+
+
+def op_densify(c: Converter, op):
+    (x,), (y,) = _io(op)
+    c.consts[y] = c.consts[x]  # already expanded when the constant was read
+
+
+OPS = {
+    "CONV_2D": op_conv_2d,
+    "DEPTHWISE_CONV_2D": op_depthwise_conv_2d,
+    "MAX_POOL_2D": _pool("MaxPool"),
+    "AVERAGE_POOL_2D": _pool("AveragePool"),
+    "ADD": _binary("Add", tflite.AddOptions),
+    "SUB": _binary("Sub", tflite.SubOptions),
+    "MUL": _binary("Mul", tflite.MulOptions),
+    "DIV": _binary("Div", tflite.DivOptions),
+    "SQUARED_DIFFERENCE": _binary("SquaredDifference"),
+    "MAXIMUM": _binary("Max"),
+    "MINIMUM": _binary("Min"),
+    "NEG": _unary("Neg"),
+    "RELU": _unary("Relu"),
+    "RELU6": op_relu6,
+    "LOGISTIC": _unary("Sigmoid"),
+    "TANH": _unary("Tanh"),
+    "SQRT": _unary("Sqrt"),
+    "RSQRT": _unary("Sqrt", "Reciprocal"),
+    "EXP": _unary("Exp"),
+    "ABS": _unary("Abs"),
+    "HARD_SWISH": _unary("HardSwish"),
+    "PRELU": op_prelu,
+    "PAD": op_pad,
+    "PADV2": op_pad,
+    "RESHAPE": op_reshape,
+    "CONCATENATION": op_concatenation,
+    "MEAN": _reduce("ReduceMean"),
+    "SUM": _reduce("ReduceSum"),
+    "REDUCE_MAX": _reduce("ReduceMax"),
+    "TRANSPOSE": op_transpose,
+    "STRIDED_SLICE": op_strided_slice,
+    "DEPTH_TO_SPACE": op_depth_to_space,
+    "SPACE_TO_DEPTH": op_space_to_depth,
+    "RESIZE_BILINEAR": op_resize_bilinear,
+    "DEQUANTIZE": op_dequantize,
+    "DENSIFY": op_densify,
+}
+
+
+# ---------------------------------------------------------------------- public API
+def convert_bytes(data: bytes) -> onnx.ModelProto:
+    return Converter(data).convert()
+
+
+def convert(tflite_path, onnx_path) -> None:
+    """Convert ``tflite_path`` to an ONNX model at ``onnx_path`` (opset 17, IR 8, same I/O names and shapes)."""
+    model = convert_bytes(Path(tflite_path).read_bytes())
+    Path(onnx_path).parent.mkdir(parents=True, exist_ok=True)
+    onnx.save(model, str(onnx_path))
+
+
+def convert_all(sources: Path = SOURCES, models: Path = MODELS) -> dict[str, Path]:
+    out = {}
+    for stem in FACE_MODELS:
+        dest = models / f"{stem}.onnx"
+        convert(sources / f"{stem}.tflite", dest)
+        out[stem] = dest
+        print(f"  {stem}: {dest.relative_to(ROOT) if dest.is_relative_to(ROOT) else dest}", file=sys.stderr)
+    return out
+
+
+# ---------------------------------------------------------------------- benchmark
+def _median_ms(fn, runs: int, warmup: int = 10) -> float:
+    for _ in range(warmup):
+        fn()
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times) * 1e3)
+
+
+def bench(stems=FACE_MODELS, runs: int = 100) -> list[tuple[str, float, float]]:
+    """Median single-thread latency (ms) of each converted model in onnxruntime vs the TFLite in LiteRT."""
+    import onnxruntime as ort
+    from ai_edge_litert.interpreter import Interpreter
+
+    rows = []
+    rng = np.random.default_rng(0)
+    for stem in stems:
+        src, dst = SOURCES / f"{stem}.tflite", MODELS / f"{stem}.onnx"
+        if not dst.exists():
+            convert(src, dst)
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
+        sess = ort.InferenceSession(str(dst), opts, providers=["CPUExecutionProvider"])
+        interp = Interpreter(model_path=str(src), num_threads=1)
+        interp.allocate_tensors()
+        detail = interp.get_input_details()[0]
+        x = rng.uniform(0, 1, detail["shape"]).astype(np.float32)
+        feed = {sess.get_inputs()[0].name: x}
+
+        def run_tfl():
+            interp.set_tensor(detail["index"], x)
+            interp.invoke()
+
+        ort_ms = _median_ms(lambda: sess.run(None, feed), runs)
+        tfl_ms = _median_ms(run_tfl, runs)
+        rows.append((stem, ort_ms, tfl_ms))
+    print(f"{'model':34s} {'onnxruntime ms':>15s} {'litert ms':>10s}")
+    for stem, o, t in rows:
+        print(f"{stem:34s} {o:15.3f} {t:10.3f}")
+    return rows
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("input", nargs="?", help="TFLite model")
+    parser.add_argument("output", nargs="?", help="ONNX model to write")
+    parser.add_argument("--all", action="store_true", help="convert the five face models into models/")
+    parser.add_argument("--bench", action="store_true", help="time ONNX vs TFLite single-threaded")
+    parser.add_argument("--runs", type=int, default=100)
+    args = parser.parse_args(argv)
+    if args.input and args.output:
+        convert(args.input, args.output)
+    elif args.input or not (args.all or args.bench):
+        parser.error("give IN.tflite OUT.onnx, --all or --bench")
+    if args.all:
+        convert_all()
+    if args.bench:
+        bench(runs=args.runs)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
