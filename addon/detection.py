@@ -25,7 +25,7 @@ class DetectorSpec:
 
 
 SHORT_RANGE = DetectorSpec("face_detector", 128, (8, 16), (2, 6))
-FULL_RANGE = DetectorSpec("face_detection_full_range_sparse", 192, (4,), (1,), min_score=0.6)
+FULL_RANGE = DetectorSpec("face_detection_full_range_sparse", 192, (4,), (1,), min_score=0.5)
 
 
 @dataclass

@@ -9,15 +9,16 @@ output loads in tools that read Live Link Face takes, and reads real Live Link F
 Conventions: an empty cell means "no value" and maps to NaN; a frame where no face was tracked
 (``present`` False) keeps its timecode and leaves every other cell empty.
 
-Timecode rule (``format_timecode``): ``HH:MM:SS:FF.mmm`` for frame ``i`` at ``fps``, computed
-exactly with rational arithmetic: ``t = i / fps``; ``HH:MM:SS`` is ``floor(t)``; ``FF.mmm`` is
-the position within that second counted in frames of the source rate, ``(t - floor(t)) * fps``,
-with ``mmm`` its fractional part in thousandths (rounded; a round-up to 1000 carries into FF).
-At integer rates the fraction is always ``.000`` and FF runs 0..fps-1 (25 fps, frame 30 ->
-``00:00:01:05.000``). At NTSC rates FF still runs 0..29 within each wall-clock second but the
-second starts part-way into a frame, which the fraction shows (29.97 fps, frame 30 ->
-``00:00:01:00.030``). ``fps`` floats are taken as the nearest fraction with denominator at most
-10000, so 29.97 is 2997/100 and 30000/1001 stays 30000/1001.
+Timecode rule (``format_timecode``), the one Live Link Face uses: ``HH:MM:SS:FF.mmm`` for frame
+``i`` at ``fps``, computed exactly with rational arithmetic. ``t = i / fps``; ``HH:MM:SS`` is
+``floor(t)``; ``FF.mmm`` is the position within that second in frames of the timecode rate ``R``,
+``(t - floor(t)) * R``, with ``mmm`` its fractional part in thousandths (truncated, so FF never
+reaches R). ``R`` is the nearest integer for NTSC-style rates within 0.2% of one (23.976 -> 24,
+29.97 -> 30, 59.94 -> 60) and ``fps`` itself otherwise. At integer rates the fraction is always
+``.000`` (25 fps, frame 30 -> ``00:00:01:05.000``); at 29.97 the real clock drifts against the
+30 fps labels and the fraction shows it (frame 1 -> ``00:00:00:01.001``, frame 30 ->
+``00:00:01:00.030``), as in Live Link Face's own 59.94 fps takes. ``fps`` floats are taken as
+the nearest fraction with denominator at most 10000 (29.97 is 2997/100, 30000/1001 stays).
 """
 from __future__ import annotations
 
@@ -45,8 +46,8 @@ HEADER: tuple[str, ...] = ("Timecode", "BlendShapeCount", *LIVE_LINK_52, *LIVE_L
 
 # Frame rates a take is snapped to when the measured row rate is within _SNAP_TOLERANCE of one.
 _STANDARD_RATES: tuple[float, ...] = (
-    23.976, 24.0, 25.0, 29.97, 30.0, 47.952, 48.0, 50.0, 59.94, 60.0, 72.0, 90.0, 96.0,
-    100.0, 119.88, 120.0, 144.0, 240.0,
+    12.0, 12.5, 15.0, 20.0, 23.976, 24.0, 25.0, 29.97, 30.0, 47.952, 48.0, 50.0, 59.94, 60.0,
+    72.0, 90.0, 96.0, 100.0, 119.88, 120.0, 144.0, 240.0,
 )
 _SNAP_TOLERANCE = 0.005
 _TIMECODE_RE = re.compile(r"^\s*(\d+):(\d{1,2}):(\d{1,2})[:;.](\d+)(?:\.(\d+))?\s*$")
@@ -87,16 +88,23 @@ def _as_fraction(fps: float) -> Fraction:
     return Fraction(value).limit_denominator(10000)
 
 
+def _timecode_rate(rate: Fraction) -> Fraction:
+    """The rate FF counts in: the nearest integer for NTSC-style rates, else the rate itself."""
+    nearest = round(rate)
+    if nearest >= 1 and abs(rate / nearest - 1) < Fraction(2, 1000):
+        return Fraction(nearest)
+    return rate
+
+
 def format_timecode(index: int, fps: float | Fraction) -> str:
     """``HH:MM:SS:FF.mmm`` for frame ``index`` at ``fps`` (rule in the module docstring)."""
     rate = fps if isinstance(fps, Fraction) else _as_fraction(fps)
+    label_rate = _timecode_rate(rate)
     t = Fraction(int(index)) / rate
     whole = math.floor(t)
-    within = (t - whole) * rate  # frames into this second, exact
+    within = (t - whole) * label_rate  # timecode frames into this second, exact
     ff = math.floor(within)
-    mmm = round((within - ff) * 1000)
-    if mmm >= 1000:
-        ff, mmm = ff + 1, mmm - 1000
+    mmm = math.floor((within - ff) * 1000)
     hh, rest = divmod(whole, 3600)
     mm, ss = divmod(rest, 60)
     return f"{hh:02d}:{mm:02d}:{ss:02d}:{ff:02d}.{mmm:03d}"
@@ -115,32 +123,41 @@ def parse_timecode(text: str) -> tuple[int, float] | None:
 def infer_fps(timecodes: Sequence[str]) -> float | None:
     """The row rate of a take, from its timecodes; None when they give no usable timing.
 
-    The timecode's own rate is the smallest standard rate above the largest FF seen (FF runs
-    0..rate-1); rows are placed in time with it, the row rate is (rows - 1) / span, and that is
+    The timecode's own rate R is one more than the largest FF seen (FF runs 0..R-1); rows are
+    placed in time with it, the row rate is (rows - 1) / span (or 1 / the median row step when
+    a stamp goes backwards or jumps over two rows: a clock glitch or a gap), and that is
     snapped to a standard rate (23.976, 24, 25, 29.97, 30, 50, 59.94, 60, ...) when within 0.5%
     (nearest wins, so 29.97 and 30 are told apart), else rounded to 3 decimals. Takes that
-    never cross a second boundary are ambiguous (FF 0..9 fits any rate above 10): the smallest
-    standard rate above the largest FF is assumed, so pass ``fps`` explicitly for such takes.
+    never cross a second boundary are ambiguous (FF 0..9 fits any rate above 10): R is then
+    assumed to be 30 when FF fits, else the smallest standard integer rate above the largest
+    FF, so pass ``fps`` explicitly for such takes.
     """
     parsed = [p for p in (parse_timecode(t) for t in timecodes) if p is not None]
     if not parsed:
         return None
     max_ff = max(int(frames) for _, frames in parsed)
-    tc_rate = float(max_ff + 1)
-    for rate in _STANDARD_RATES:
-        if rate.is_integer() and rate >= max_ff + 1:
-            tc_rate = rate
-            break
+    if len({s for s, _ in parsed}) > 1:
+        tc_rate = float(max_ff + 1)  # FF ran through a whole second: 0..R-1
+    else:  # never crossed a second boundary: R is only known to exceed max_ff; guess
+        tc_rate = next((r for r in (30.0, *_STANDARD_RATES) if r.is_integer() and r > max_ff),
+                       float(max_ff + 1))
     if len(parsed) < 2:
         return tc_rate
     times = np.array([s + f / tc_rate for s, f in parsed], dtype=np.float64)
     # A take that runs past midnight wraps from 23:59:59 to 00:00:00.
     wraps = np.concatenate([[0.0], np.cumsum(np.diff(times) < -43200.0) * 86400.0])
     times = times + wraps
-    span = times[-1] - times[0]
-    if not (span > 0):
+    steps = np.diff(times)
+    forward = steps[steps > 0]
+    if forward.size == 0:
         return tc_rate
-    measured = (len(parsed) - 1) / span
+    median_step = float(np.median(forward))
+    span = times[-1] - times[0]
+    # A stamp going backwards or a jump of over two rows means a clock glitch or a gap: then
+    # only the typical step is trustworthy; otherwise the whole span is the precise measure
+    # (it tells 29.97 from 30).
+    glitch = bool((steps <= 0).any() or (steps > 2.0 * median_step).any())
+    measured = 1.0 / median_step if glitch or not span > 0 else (len(parsed) - 1) / span
     nearest = min(_STANDARD_RATES, key=lambda r: abs(measured / r - 1.0))
     if abs(measured / nearest - 1.0) <= _SNAP_TOLERANCE:
         return nearest
@@ -221,7 +238,8 @@ def read_csv(path: str | os.PathLike, fps: float | None = None) -> LiveLinkTake:
         try:
             float(_as_fraction(fps))
         except (TypeError, ValueError):
-            raise InputError(f"Frame rate for '{path}' must be a positive number, got {fps!r}") from None
+            raise InputError(
+                f"Frame rate for '{path}' must be a positive number, got {fps!r}") from None
     if not path.exists():
         raise InputError(f"Live Link CSV not found: '{path}' does not exist")
     if not path.is_file():
@@ -295,3 +313,16 @@ def read_csv(path: str | os.PathLike, fps: float | None = None) -> LiveLinkTake:
     return LiveLinkTake(
         fps=rate, coefficients=coeffs, head=pose[:, 0:3].copy(), left_eye=pose[:, 3:6].copy(),
         right_eye=pose[:, 6:9].copy(), present=present, timecodes=timecodes)
+
+
+def write_track_csv(path: str | os.PathLike, fps: float, dense: dict) -> None:
+    """Write one track's per-frame arrays (``Tracks.dense``) as a Live Link Face CSV.
+
+    Eye roll is not estimated, so those columns stay empty.
+    """
+    gaze = dense["gaze"]                              # (N, 2 eyes (right, left), 2 (yaw, pitch))
+    roll = np.full((len(gaze), 1), np.nan, np.float32)
+    write_csv(path, fps, dense["coefficients"], head=dense["rotation"],
+              left_eye=np.concatenate([gaze[:, 1], roll], axis=1),
+              right_eye=np.concatenate([gaze[:, 0], roll], axis=1),
+              present=dense["present"])

@@ -75,6 +75,20 @@ def from_landmarks(landmarks: np.ndarray) -> Roi:
     return _square(cx, cy, u.max() - u.min(), v.max() - v.min(), angle)
 
 
+def adjusted(roi: Roi, angle_offset: float, size_ratio: float) -> Roi:
+    return Roi(roi.cx, roi.cy, roi.side * size_ratio, roi.angle + angle_offset)
+
+
+def variants(roi: Roi) -> list[Roi]:
+    """Nearby crops to try when a face is not confirmed in ``roi`` (rotations by ±15°, ±20 % size).
+
+    Near-profile faces are confirmed by the landmark model only in a narrow range of crops;
+    trying a few neighbours keeps them tracked without running the detector.
+    """
+    return [adjusted(roi, np.radians(da), ds)
+            for da, ds in ((-15, 1.0), (15, 1.0), (0, 0.8), (0, 1.2), (-15, 0.8), (15, 0.8))]
+
+
 def landmark_box(landmarks: np.ndarray) -> np.ndarray:
     """Axis-aligned (x0, y0, x1, y1) box of the face mesh landmarks."""
     p = landmarks[:468, :2]

@@ -65,6 +65,7 @@ class _Live:
     landmarks: np.ndarray          # last landmarks (image px)
     last_frame: int
     shot: int
+    adjust: tuple[float, float] = (0.0, 1.0)   # (angle offset, size ratio) of the crop that last worked
 
 
 @dataclass
@@ -117,6 +118,22 @@ class FaceTracker:
         self.stats.seconds["landmarks"] += time.perf_counter() - t0
         return res
 
+    def _fit(self, image: np.ndarray, roi: roi_mod.Roi, search: bool = True, first: roi_mod.Roi | None = None):
+        """Landmarks in ``roi`` (or, if the face is not confirmed there, in the first nearby crop that works).
+
+        ``first`` is tried before ``roi`` (the crop adjustment that worked on the previous frame).
+        Returns (LandmarkResult, Roi) or None when no crop confirms a usable face.
+        """
+        h, w = image.shape[:2]
+        candidates = [roi] + (roi_mod.variants(roi) if search else [])
+        if first is not None and first != roi:
+            candidates.insert(0, first)
+        for candidate in candidates:
+            res = self._landmarks(image, candidate)
+            if res.presence >= self.opt.presence_threshold and self._usable(res.landmarks, w, h):
+                return res, candidate
+        return None
+
     def _usable(self, landmarks: np.ndarray, width: int, height: int) -> bool:
         box = roi_mod.landmark_box(landmarks)
         side = max(box[2] - box[0], box[3] - box[1])
@@ -144,10 +161,11 @@ class FaceTracker:
         observed: list[tuple[_Live, np.ndarray, float, bool, roi_mod.Roi]] = []
         lost = False
         for live in self.active:
-            roi = roi_mod.from_landmarks(live.landmarks)
-            res = self._landmarks(image, roi)
-            if res.presence >= opt.presence_threshold and self._usable(res.landmarks, w, h):
-                observed.append((live, res.landmarks, res.presence, False, roi))
+            base = roi_mod.from_landmarks(live.landmarks)
+            fit = self._fit(image, base, first=roi_mod.adjusted(base, *live.adjust))
+            if fit is not None:
+                live.adjust = (fit[1].angle - base.angle, fit[1].side / base.side)
+                observed.append((live, fit[0].landmarks, fit[0].presence, False, fit[1]))
             else:
                 lost = True
                 self.dormant.append(live)
@@ -163,15 +181,12 @@ class FaceTracker:
                 cx, cy = (det.box[0] + det.box[2]) / 2, (det.box[1] + det.box[3]) / 2
                 if any(b[0] <= cx <= b[2] and b[1] <= cy <= b[3] for b in boxes):
                     continue  # already tracked
-                roi = roi_mod.from_detection(det.box, det.keypoints)
-                res = self._landmarks(image, roi)
-                if res.presence < opt.presence_threshold:
+                fit = self._fit(image, roi_mod.from_detection(det.box, det.keypoints))
+                if fit is None:
                     continue
-                # second pass from the first landmarks: the crop the tracked frames will see
-                roi = roi_mod.from_landmarks(res.landmarks)
-                res = self._landmarks(image, roi)
-                if res.presence < opt.presence_threshold or not self._usable(res.landmarks, w, h):
-                    continue
+                # a second pass from the first landmarks gives the crop tracked frames will see
+                second = self._fit(image, roi_mod.from_landmarks(fit[0].landmarks), search=False)
+                res, roi = second if second is not None else fit
                 box = roi_mod.landmark_box(res.landmarks)
                 if any(box_iou(box, b) > opt.duplicate_iou for b in boxes):
                     continue

@@ -1,4 +1,4 @@
-"""Streaming frame sources: read a video file, an image-sequence folder or one image, frame by frame.
+"""Streaming frame sources: a video file, an image-sequence folder or one image, frame by frame.
 
 Memory use is constant whatever the length of the take: frames are decoded one at a time (or a
 few ahead, with ``prefetch``) and never accumulated. Frame counts always come from decoding: a
@@ -95,11 +95,13 @@ def _check_fps(fps: float | None, path: Path) -> float | None:
     return value
 
 
-def _open_capture(path: Path) -> cv2.VideoCapture | None:
+def _open_capture(path: Path, threads: int | None = None) -> cv2.VideoCapture | None:
     """Open a video with FFmpeg when available (other backends misreport odd files); None if it
-    does not open."""
+    does not open. ``threads``: FFmpeg decoder threads (None: OpenCV's default, one per core;
+    ``cv2.setNumThreads`` does not change it)."""
     api = cv2.CAP_FFMPEG if cv2.videoio_registry.hasBackend(cv2.CAP_FFMPEG) else cv2.CAP_ANY
-    cap = cv2.VideoCapture(str(path), api)
+    params = [] if threads is None else [cv2.CAP_PROP_N_THREADS, int(threads)]
+    cap = cv2.VideoCapture(str(path), api, params)
     if not cap.isOpened():
         cap.release()
         return None
@@ -122,7 +124,8 @@ class FrameSource:
     CAP_PROP_FRAME_COUNT for videos, which may be wrong, else the number of image files),
     ``decoded_frame_count`` (None until a full pass has ended, then the real count),
     ``container_fps`` (videos: what the container says, else None), ``files`` (image kinds: the
-    ordered image paths).
+    ordered image paths), ``prefetch`` and ``decode_threads`` (FFmpeg decoder threads, None:
+    OpenCV's default of one per core).
 
     Opening checks the input fully enough to fail early: the path exists, it is a video or
     image, and its first frame decodes. Each iteration re-opens the media, so memory stays
@@ -134,9 +137,11 @@ class FrameSource:
     instead. With an explicit ``fps`` for a video, and always for images, ``time = index / fps``.
     """
 
-    def __init__(self, path: str | os.PathLike, fps: float | None = None, prefetch: int = 0):
+    def __init__(self, path: str | os.PathLike, fps: float | None = None, prefetch: int = 0,
+                 decode_threads: int | None = None):
         self.path = Path(path)
         self.prefetch = int(prefetch)
+        self.decode_threads = None if decode_threads is None else max(1, int(decode_threads))
         self.decoded_frame_count: int | None = None
         self.container_fps: float | None = None
         self.files: tuple[Path, ...] = ()
@@ -184,14 +189,15 @@ class FrameSource:
         self.fps = user_fps if user_fps is not None else DEFAULT_IMAGE_FPS
         image = _read_image(self.path)
         if image is None:
-            raise InputError(f"Cannot read image '{self.path}': the file is damaged or not an image")
+            raise InputError(
+                f"Cannot read image '{self.path}': the file is damaged or not an image")
         self.height, self.width = image.shape[:2]
 
     def _init_video(self, user_fps: float | None) -> None:
         self.kind = "video"
         if not self.path.is_file():
             raise InputError(f"Input '{self.path}' is not a file or folder")
-        cap = _open_capture(self.path)
+        cap = _open_capture(self.path, self.decode_threads)
         if cap is None:
             raise InputError(
                 f"Cannot open '{self.path}': it is not a video or image file that can be read")
@@ -246,7 +252,7 @@ class FrameSource:
                 pass
             assert self.decoded_frame_count is not None
             return self.decoded_frame_count
-        cap = _open_capture(self.path)
+        cap = _open_capture(self.path, self.decode_threads)
         if cap is None:
             raise InputError(f"Cannot open video '{self.path}' any more: was it moved or deleted?")
         try:
@@ -278,7 +284,7 @@ class FrameSource:
         self.decoded_frame_count = len(self.files)
 
     def _decode_video(self) -> Iterator[Frame]:
-        cap = _open_capture(self.path)
+        cap = _open_capture(self.path, self.decode_threads)
         if cap is None:
             raise InputError(f"Cannot open video '{self.path}' any more: was it moved or deleted?")
         try:
@@ -390,16 +396,18 @@ def _prefetched(frames: Iterator[Frame], size: int) -> Iterator[Frame]:
                 break
 
 
-def open_source(path: str | os.PathLike, fps: float | None = None, prefetch: int = 0) -> FrameSource:
+def open_source(path: str | os.PathLike, fps: float | None = None, prefetch: int = 0,
+                decode_threads: int | None = None) -> FrameSource:
     """Open a video file, an image-sequence folder or a single image as a ``FrameSource``.
 
     ``fps``: for folders and single images the rate to record (default 30); for videos, given
     only to override the container rate, in which case frame times are ``index / fps``.
     ``prefetch``: default background-decode depth for iteration (0: decode in the caller).
+    ``decode_threads``: FFmpeg decoder threads for videos (None: one per core).
     Raises ``InputError`` when the path is missing, not a video or image, has no decodable
     frames, or is a folder without images.
     """
-    return FrameSource(path, fps=fps, prefetch=prefetch)
+    return FrameSource(path, fps=fps, prefetch=prefetch, decode_threads=decode_threads)
 
 
 def probe(path: str | os.PathLike, fps: float | None = None, count: bool = True) -> dict[str, Any]:

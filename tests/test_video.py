@@ -165,6 +165,13 @@ def test_video_explicit_fps_sets_timing(clip40):
     assert times == pytest.approx([i / 50 for i in range(40)])
 
 
+def test_decode_threads_give_identical_frames(clip40):
+    one = list(video.open_source(clip40, decode_threads=1))
+    default = list(video.open_source(clip40))
+    assert len(one) == len(default) == 40
+    assert all(np.array_equal(a.image, b.image) for a, b in zip(one, default))
+
+
 def test_count_frames_and_probe(clip40):
     src = video.open_source(clip40)
     assert src.count_frames() == 40

@@ -76,8 +76,10 @@ def sanitize(name: str) -> str:
 class Converter:
     """One TFLite subgraph -> one ONNX graph. Handlers in ``OPS`` are small functions ``(conv, op)``."""
 
-    def __init__(self, data: bytes):
+    def __init__(self, data: bytes, nchwc: bool = True):
         self.data = data
+        # Lower PRelu and channel padding to ops onnxruntime's x86 NCHWc layout keeps blocked (see op_prelu).
+        self.nchwc = nchwc
         self.model = tflite.Model.GetRootAsModel(data, 0)
         if self.model.SubgraphsLength() != 1:
             raise NotImplementedError("only single-subgraph TFLite models are supported")
@@ -231,12 +233,36 @@ class Converter:
             graph_inputs.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, self.shapes[idx]))
         out_names = [self.tensors[i].Name().decode() for i in outputs]
         self.used_names.update(out_names)
-        for k in range(g.OperatorsLength()):
-            op = g.Operators(k)
-            opcode = self.opcode(op)
-            handler = OPS.get(opcode)
+        ops = [g.Operators(k) for k in range(g.OperatorsLength())]
+        self.opcodes = [self.opcode(op) for op in ops]
+        self.io = [_io(op) for op in ops]
+        self.users: dict[int, list[int]] = {}  # tensor -> consumer op indices (-1: graph output)
+        for k, (ins, _) in enumerate(self.io):
+            for t in ins:
+                self.users.setdefault(t, []).append(k)
+        for t in outputs:
+            self.users.setdefault(t, []).append(-1)
+        done = set()
+        for k, op in enumerate(ops):  # fold weights first: fp16 DEQUANTIZE, DENSIFY of constants
+            if self.opcodes[k] in FOLDABLE and all(t in self.consts for t in self.io[k][0]):
+                OPS[self.opcodes[k]](self, op)
+                done.add(k)
+        fused = {}  # index of a pattern's last op -> function emitting the fused ONNX node(s)
+        for k in range(len(ops)):
+            for matcher in FUSIONS:
+                hit = None if k in done else matcher(self, k)
+                if hit:
+                    covered, emit = hit
+                    done.update(covered)
+                    fused[max(covered)] = emit
+        for k, op in enumerate(ops):
+            if k in fused:
+                fused[k]()
+            if k in done:
+                continue
+            handler = OPS.get(self.opcodes[k])
             if handler is None:
-                raise NotImplementedError(f"TFLite op {opcode} (operator {k}) is not supported")
+                raise NotImplementedError(f"TFLite op {self.opcodes[k]} (operator {k}) is not supported")
             handler(self, op)
         graph_outputs = []
         for idx, name in zip(outputs, out_names):
@@ -361,6 +387,24 @@ def op_conv_2d(c: Converter, op, depthwise: bool = False):
     strides = [o.StrideH(), o.StrideW()]
     dilations = [o.DilationHFactor(), o.DilationWFactor()]
     hint = c.name_of(y)
+    perm = c.home(x)
+    channel_pos = perm.index(3)
+    if tuple(kernel) == (1, 1) and strides == [1, 1] and group == 1 and perm != NCHW and channel_pos >= 2:
+        # A 1x1 convolution is a matrix product over channels; on values that are not NCHW already
+        # (the blendshape MLP-Mixer's token / channel mixing) a MatMul in place avoids transposes.
+        w2 = weights[:, :, 0, 0]  # [O, I]
+        src = c.get(x, perm)
+        if channel_pos == 3:
+            out = c.node("MatMul", [src, c.initializer(w2.T, hint + "_w")], hint + "_mm")[0]
+            bias_shape = (-1,)
+        else:
+            out = c.node("MatMul", [c.initializer(w2, hint + "_w"), src], hint + "_mm")[0]
+            bias_shape = (-1, 1)
+        if bias is not None:
+            b = c.initializer(c.consts[bias].astype(np.float32).reshape(bias_shape), hint + "_b")
+            out = c.node("Add", [out, b], hint)[0]
+        c.set(y, c.activation(out, o.FusedActivationFunction(), hint), perm)
+        return
     inputs = [c.get(x, NCHW), c.initializer(weights, hint + "_w")]
     if bias is not None:
         inputs.append(c.initializer(c.consts[bias].astype(np.float32), hint + "_b"))
@@ -427,9 +471,27 @@ def op_relu6(c: Converter, op):
 
 
 def op_prelu(c: Converter, op):
+    """PRELU. With ``c.nchwc`` and a per-channel alpha on an NCHW value it becomes
+    ``y + (1 - alpha) * relu(-y)`` built from two 1x1 depthwise Convs, a Relu and an Add: all ops that
+    onnxruntime's NCHWc transformer keeps in blocked layout (it has no NCHWc PRelu, so a PRelu costs a
+    reorder to NCHW and back, which doubled the landmark model's run time)."""
     (x, alpha), (y,) = _io(op)
     perm, rank = c.home(x), len(c.shapes[x])
-    out = c.node("PRelu", [c.get(x, perm), c.broadcast_operand(alpha, perm, rank)], c.name_of(y))[0]
+    hint = c.name_of(y)
+    slope = c.consts.get(alpha)
+    channels = c.shapes[x][-1]
+    per_channel = slope is not None and all(d == 1 for d in slope.shape[:-1]) and slope.size in (1, channels)
+    if c.nchwc and perm == NCHW and per_channel:
+        a = np.broadcast_to(slope.reshape(-1).astype(np.float32), (channels,))
+        ones = c.initializer(-np.ones((channels, 1, 1, 1), np.float32), hint + "_neg_w")
+        scale = c.initializer((1.0 - a).reshape(channels, 1, 1, 1), hint + "_scale_w")
+        src = c.get(x, perm)
+        neg = c.node("Conv", [src, ones], hint + "_neg", kernel_shape=[1, 1], group=channels)[0]
+        neg = c.node("Relu", [neg], hint + "_neg_relu")[0]
+        scaled = c.node("Conv", [neg, scale], hint + "_scaled", kernel_shape=[1, 1], group=channels)[0]
+        c.set(y, c.node("Add", [scaled, src], hint)[0], perm)
+        return
+    out = c.node("PRelu", [c.get(x, perm), c.broadcast_operand(alpha, perm, rank)], hint)[0]
     c.set(y, out, perm)
 
 
@@ -437,6 +499,17 @@ def op_pad(c: Converter, op):
     (x, pads, *rest), (y,) = _io(op)
     perm = c.home(x)
     p = c.consts[pads].astype(np.int64)
+    value = float(c.consts[rest[0]].reshape(())) if rest and rest[0] >= 0 else 0.0
+    hint = c.name_of(y)
+    if c.nchwc and perm == NCHW and value == 0.0 and not p[[0, 1, 2]].any():
+        # Zero channels appended/prepended (residual blocks that widen): a 1x1 Conv with an identity
+        # block keeps onnxruntime's NCHWc layout (and fuses into the following Add) where a Pad breaks it.
+        cin, before, after = c.shapes[x][3], int(p[3, 0]), int(p[3, 1])
+        eye = np.zeros((before + cin + after, cin, 1, 1), np.float32)
+        eye[before + np.arange(cin), np.arange(cin)] = 1.0
+        out = c.node("Conv", [c.get(x, perm), c.initializer(eye, hint + "_w")], hint, kernel_shape=[1, 1])[0]
+        c.set(y, out, perm)
+        return
     onnx_pads = [int(p[a, 0]) for a in perm] + [int(p[a, 1]) for a in perm]
     inputs = [c.get(x, perm), c.const_int64(onnx_pads, c.name_of(y) + "_pads")]
     if rest and rest[0] >= 0:  # PADV2 constant value
@@ -588,6 +661,91 @@ def op_densify(c: Converter, op):
     (x,), (y,) = _io(op)
     c.consts[y] = c.consts[x]  # already expanded when the constant was read
 
+
+# ---------------------------------------------------------------------- fusions (multi-op TFLite patterns)
+def _only_user(c: Converter, tensor: int, opcode: str):
+    users = c.users.get(tensor, [])
+    if len(users) == 1 and users[0] >= 0 and c.opcodes[users[0]] == opcode:
+        return users[0]
+    return None
+
+
+def _no_activation(c: Converter, k: int, cls) -> bool:
+    return c.options(c.graph.Operators(k), cls).FusedActivationFunction() == Act.NONE
+
+
+def match_layer_norm(c: Converter, k: int):
+    """TF's layer normalisation (no beta) as TFLite spells it, over the last axis::
+
+        m = MEAN(x); v = MEAN(SQUARED_DIFFERENCE(x, m)); s = RSQRT(v + eps) * gamma
+        y = x * s + NEG(m) * s
+
+    becomes one ONNX LayerNormalization (ten small ops less per layer in the blendshape MLP-Mixer)."""
+    if c.opcodes[k] != "MEAN":
+        return None
+    (x, axes), (mean,) = c.io[k]
+    rank = len(c.shapes[x])
+
+    def last_axis_mean(j):
+        ax = c.consts.get(c.io[j][0][1])
+        return (ax is not None and [int(a) % rank for a in np.atleast_1d(ax)] == [rank - 1]
+                and c.options(c.graph.Operators(j), tflite.ReducerOptions).KeepDims())
+
+    if not last_axis_mean(k):
+        return None
+    users = c.users.get(mean, [])
+    kinds = {c.opcodes[u]: u for u in users if u >= 0}
+    if len(users) != 2 or set(kinds) != {"NEG", "SQUARED_DIFFERENCE"}:
+        return None
+    neg, sqd = kinds["NEG"], kinds["SQUARED_DIFFERENCE"]
+    if sorted(c.io[sqd][0]) != sorted([x, mean]):
+        return None
+    var = _only_user(c, c.io[sqd][1][0], "MEAN")
+    if var is None or not last_axis_mean(var):
+        return None
+    add_eps = _only_user(c, c.io[var][1][0], "ADD")
+    if add_eps is None or not _no_activation(c, add_eps, tflite.AddOptions):
+        return None
+    eps = [c.consts[t] for t in c.io[add_eps][0] if t in c.consts]
+    if len(eps) != 1 or eps[0].size != 1:
+        return None
+    rsqrt = _only_user(c, c.io[add_eps][1][0], "RSQRT")
+    mul_gamma = None if rsqrt is None else _only_user(c, c.io[rsqrt][1][0], "MUL")
+    if mul_gamma is None or not _no_activation(c, mul_gamma, tflite.MulOptions):
+        return None
+    gamma = [c.consts[t] for t in c.io[mul_gamma][0] if t in c.consts]
+    channels = c.shapes[x][-1]
+    if len(gamma) != 1 or gamma[0].size != channels or gamma[0].shape[-1] != channels:
+        return None
+    scale = c.io[mul_gamma][1][0]
+    muls = c.users.get(scale, [])
+    if len(muls) != 2 or any(u < 0 or c.opcodes[u] != "MUL" or not _no_activation(c, u, tflite.MulOptions)
+                             for u in muls):
+        return None
+    if sorted(t for u in muls for t in c.io[u][0] if t != scale) != sorted([x, c.io[neg][1][0]]):
+        return None
+    add = _only_user(c, c.io[muls[0]][1][0], "ADD")
+    if (add is None or add != _only_user(c, c.io[muls[1]][1][0], "ADD")
+            or not _no_activation(c, add, tflite.AddOptions)):
+        return None
+    if any(len(c.users.get(c.io[j][1][0], [])) != 1 for j in (neg, var, add_eps, rsqrt)):
+        return None
+    y = c.io[add][1][0]
+
+    def emit():
+        perm = c.home(x)
+        if perm[-1] != rank - 1:
+            perm = identity(rank)
+        hint = c.name_of(y)
+        g = c.initializer(gamma[0].reshape(channels).astype(np.float32), hint + "_gamma")
+        out = c.node("LayerNormalization", [c.get(x, perm), g], hint, axis=-1, epsilon=float(eps[0].reshape(())))[0]
+        c.set(y, out, perm)
+
+    return {k, neg, sqd, var, add_eps, rsqrt, mul_gamma, *muls, add}, emit
+
+
+FUSIONS = [match_layer_norm]
+FOLDABLE = {"DEQUANTIZE", "DENSIFY"}
 
 OPS = {
     "CONV_2D": op_conv_2d,
