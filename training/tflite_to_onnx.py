@@ -6,8 +6,8 @@ names, shapes and NHWC layouts as the TFLite model. Weights are folded to float3
 time (float16 ``DEQUANTIZE`` and sparse ``DENSIFY`` never appear in the ONNX graph).
 
 Layout: TFLite is NHWC, ONNX convolutions and pooling are NCHW. Every TFLite tensor is tracked together
-with the axis permutation its ONNX value is stored in (``onnx_value = transpose(tflite_tensor, perm)``),
-so a run of convolutions stays NCHW end to end; a Transpose is only inserted where an op needs a layout
+with the layout its ONNX value is stored in: a tuple ``perm`` of TFLite axes, ``onnx_value.shape[i] ==
+tflite_shape[perm[i]]``, which may leave out size-1 axes (the MLP-Mixer runs on 2-D values). So a run of convolutions stays NCHW end to end; a Transpose is only inserted where an op needs a layout
 the value is not in yet (RESHAPE, graph outputs, ...). Layout-aware ops (elementwise, CONCATENATION,
 MEAN/SUM, STRIDED_SLICE, PAD) remap their axes instead, and TRANSPOSE becomes a pure relabelling.
 
@@ -67,6 +67,21 @@ def inverse(perm) -> tuple[int, ...]:
     return tuple(inv)
 
 
+def full_perm(perm, rank: int) -> tuple[int, ...]:
+    """A layout completed with the unit axes it leaves out (in their TFLite order)."""
+    return tuple(perm) + tuple(a for a in range(rank) if a not in perm)
+
+
+def as_layout(array: np.ndarray, perm) -> np.ndarray:
+    """A TFLite-layout constant stored in layout ``perm``."""
+    return np.transpose(array, full_perm(perm, array.ndim)).reshape([array.shape[a] for a in perm])
+
+
+def covers(perm, shape) -> bool:
+    """Whether layout ``perm`` can hold a tensor of ``shape`` (it may only leave out size-1 axes)."""
+    return all(a in perm for a, d in enumerate(shape) if d != 1)
+
+
 def sanitize(name: str) -> str:
     """A readable ONNX value name from a TFLite tensor name (which may join several names with ';')."""
     name = name.split(";")[0]
@@ -94,6 +109,7 @@ class Converter:
         # tensor index -> {perm: ONNX value name}; the first entry is the tensor's "home" layout.
         self.values: dict[int, dict[tuple[int, ...], str]] = {}
         self.nodes: list[onnx.NodeProto] = []
+        self.bcast: dict[tuple, str] = {}  # (tensor, layout, rank) -> broadcast-ready constant
         self.initializers: list[onnx.TensorProto] = []
         self.used_names: set[str] = set()
 
@@ -172,7 +188,7 @@ class Converter:
         if perm in have:
             return have[perm]
         if idx in self.consts:  # constants are transposed at conversion time
-            name = self.initializer(np.transpose(self.consts[idx], perm), self.name_of(idx))
+            name = self.initializer(as_layout(self.consts[idx], perm), self.name_of(idx))
         else:
             src_perm, src = next(iter(have.items()))
             name = self.transpose(src, src_perm, perm, self.shapes[idx], self.name_of(idx) + "_t")
@@ -180,14 +196,17 @@ class Converter:
         return name
 
     def transpose(self, src: str, src_perm, perm, tfl_shape, hint: str) -> str:
-        """Emit the Transpose (or a Reshape when only size-1 axes move) from layout src_perm to perm."""
-        inv = inverse(src_perm)
-        rel = [inv[p] for p in perm]
-        target = [tfl_shape[p] for p in perm]
-        moving = [r for r in rel if tfl_shape[src_perm[r]] != 1]
-        if moving == sorted(moving):
+        """Emit the Transpose and/or Reshape that turns a value in layout ``src_perm`` into ``perm``."""
+        target = [tfl_shape[a] for a in perm]
+        if [a for a in src_perm if tfl_shape[a] != 1] == [a for a in perm if tfl_shape[a] != 1]:
             return self.node("Reshape", [src, self.const_int64(target, hint + "_shape")], hint)[0]
-        return self.node("Transpose", [src], hint, perm=rel)[0]
+        # order the source axes as the target wants them (axes the target leaves out are size 1: last)
+        rank = len(src_perm)
+        order = sorted(range(rank), key=lambda i: perm.index(src_perm[i]) if src_perm[i] in perm else len(perm) + i)
+        out = self.node("Transpose", [src], hint, perm=order)[0]
+        if [src_perm[i] for i in order] != list(perm):
+            out = self.node("Reshape", [out, self.const_int64(target, hint + "_shape")], hint)[0]
+        return out
 
     def broadcast_operand(self, idx: int, perm, rank: int) -> str:
         """Tensor ``idx`` made broadcast-compatible (TFLite numpy rules) with a rank-``rank`` value in ``perm``."""
@@ -196,13 +215,10 @@ class Converter:
             return self.get(idx, perm)
         full = (1,) * (rank - len(shape)) + shape
         if idx in self.consts:
-            array = self.consts[idx].reshape(full).transpose(perm)
-            key = ("bcast", perm, rank)
-            cached = self.values.get(idx, {}).get(key)
-            if cached is None:
-                cached = self.initializer(array, self.name_of(idx))
-                self.values.setdefault(idx, {})[key] = cached
-            return cached
+            key = (idx, tuple(perm), rank)
+            if key not in self.bcast:
+                self.bcast[key] = self.initializer(as_layout(self.consts[idx].reshape(full), perm), self.name_of(idx))
+            return self.bcast[key]
         src = self.get(idx, identity(len(shape)))
         hint = self.name_of(idx) + "_b"
         reshaped = self.node("Reshape", [src, self.const_int64(full, hint + "_shape")], hint)[0]
@@ -388,13 +404,24 @@ def op_conv_2d(c: Converter, op, depthwise: bool = False):
     dilations = [o.DilationHFactor(), o.DilationWFactor()]
     hint = c.name_of(y)
     perm = c.home(x)
-    channel_pos = perm.index(3)
-    if tuple(kernel) == (1, 1) and strides == [1, 1] and group == 1 and perm != NCHW and channel_pos >= 2:
+    channel_pos = perm.index(3) if 3 in perm else -1
+    if tuple(kernel) == (1, 1) and strides == [1, 1] and group == 1 and perm != NCHW and channel_pos >= len(perm) - 2:
         # A 1x1 convolution is a matrix product over channels; on values that are not NCHW already
-        # (the blendshape MLP-Mixer's token / channel mixing) a MatMul in place avoids transposes.
+        # (the blendshape MLP-Mixer's token / channel mixing) a Gemm / MatMul in place avoids transposes.
         w2 = weights[:, :, 0, 0]  # [O, I]
+        plane = tuple(a for a in perm if c.shapes[x][a] != 1 or a == 3)
+        if len(plane) == 2:  # one spatial axis and the channels: a 2-D Gemm
+            inputs = [c.get(x, plane), c.initializer(w2, hint + "_w")]
+            if plane[0] == 3:
+                inputs.reverse()
+            if bias is not None:
+                b = c.consts[bias].astype(np.float32)
+                inputs.append(c.initializer(b if plane[1] == 3 else b.reshape(-1, 1), hint + "_b"))
+            out = c.node("Gemm", inputs, hint, transB=int(plane[1] == 3))[0]
+            c.set(y, c.activation(out, o.FusedActivationFunction(), hint), plane)
+            return
         src = c.get(x, perm)
-        if channel_pos == 3:
+        if channel_pos == len(perm) - 1:
             out = c.node("MatMul", [src, c.initializer(w2.T, hint + "_w")], hint + "_mm")[0]
             bias_shape = (-1,)
         else:
@@ -435,11 +462,11 @@ def _binary(onnx_type: str, options_cls=None):
     def handler(c: Converter, op):
         (a, b), (y,) = _io(op)
         rank = len(c.shapes[y])
-        # main operand: a full-rank non-constant input (its layout becomes the output's layout)
-        candidates = [i for i in (a, b) if i not in c.consts and len(c.shapes[i]) == rank] or [a]
-        main = next((i for i in candidates if len(c.home(i)) == rank and c.home(i) != identity(rank)),
-                    candidates[0])
-        perm = c.home(main) if len(c.shapes[main]) == rank else identity(rank)
+        # the output takes the layout of a full-rank non-constant input (preferring a non-TFLite one, e.g.
+        # NCHW from a convolution) when that layout can hold the broadcast output
+        layouts = [c.home(i) for i in (a, b) if i not in c.consts and len(c.shapes[i]) == rank]
+        layouts = [p for p in layouts if covers(p, c.shapes[y])]
+        perm = next((p for p in layouts if p != identity(rank)), layouts[0] if layouts else identity(rank))
         hint = c.name_of(y)
         ins = [c.broadcast_operand(i, perm, rank) for i in (a, b)]
         if onnx_type == "SquaredDifference":
@@ -499,6 +526,8 @@ def op_pad(c: Converter, op):
     (x, pads, *rest), (y,) = _io(op)
     perm = c.home(x)
     p = c.consts[pads].astype(np.int64)
+    if not covers(perm, c.shapes[y]):
+        perm = identity(len(perm) if len(perm) == len(c.shapes[x]) else len(c.shapes[x]))
     value = float(c.consts[rest[0]].reshape(())) if rest and rest[0] >= 0 else 0.0
     hint = c.name_of(y)
     if c.nchwc and perm == NCHW and value == 0.0 and not p[[0, 1, 2]].any():
@@ -533,6 +562,8 @@ def op_concatenation(c: Converter, op):
     axis = o.Axis() % rank
     dynamic = [i for i in ins if i not in c.consts]
     perm = c.home(dynamic[0]) if dynamic else identity(rank)
+    if axis not in perm or not covers(perm, c.shapes[y]):
+        perm = identity(rank)
     hint = c.name_of(y)
     out = c.node("Concat", [c.get(i, perm) for i in ins], hint, axis=perm.index(axis))[0]
     c.set(y, c.activation(out, o.FusedActivationFunction(), hint), perm)
@@ -550,9 +581,11 @@ def _reduce(onnx_type: str):
         rank = len(c.shapes[x])
         axes = sorted({int(a) % rank for a in np.atleast_1d(c.consts[axes_idx])})
         perm = c.home(x)
-        onnx_axes = sorted(perm.index(a) for a in axes)
+        onnx_axes = sorted(perm.index(a) for a in axes if a in perm)  # left-out axes have size 1
         hint = c.name_of(y)
-        if onnx_type == "ReduceSum":  # axes is an input since opset 13
+        if not onnx_axes:
+            out = c.node("Identity", [c.get(x, perm)], hint)[0]
+        elif onnx_type == "ReduceSum":  # axes is an input since opset 13
             out = c.node(onnx_type, [c.get(x, perm), c.const_int64(onnx_axes, hint + "_axes")], hint,
                          keepdims=int(keep))[0]
         else:
@@ -577,8 +610,7 @@ def op_strided_slice(c: Converter, op):
         raise NotImplementedError("STRIDED_SLICE with ellipsis_mask / new_axis_mask")
     shape = c.shapes[x]
     begin, end, strides = (c.consts[i].astype(np.int64) for i in (b_idx, e_idx, s_idx))
-    perm = c.home(x)
-    starts, ends, axes, steps, shrink = [], [], [], [], []
+    cuts, shrink = [], []  # (TFLite axis, start, stop, step) of the axes really sliced
     for a, size in enumerate(shape):
         b, e, s = int(begin[a]), int(end[a]), int(strides[a])
         if o.Offset():
@@ -593,19 +625,23 @@ def op_strided_slice(c: Converter, op):
             if step < 0 and stop < 0:
                 stop = -size - 1  # "before index 0" in ONNX's negative-index convention
         if (start, stop, step) != (0, size, 1):
-            starts.append(start), ends.append(stop), axes.append(perm.index(a)), steps.append(step)
+            cuts.append((a, start, stop, step))
+    perm = c.home(x)
+    if any(a not in perm for a, *_ in cuts):
+        perm = identity(len(shape))
     hint = c.name_of(y)
     out = c.get(x, perm)
-    if axes:
+    if cuts:
+        starts, ends, axes, steps = ([cut[i] for cut in cuts] for i in (1, 2, 0, 3))
         out = c.node("Slice", [out, c.const_int64(starts, hint + "_starts"), c.const_int64(ends, hint + "_ends"),
-                               c.const_int64(axes, hint + "_axes"), c.const_int64(steps, hint + "_steps")], hint)[0]
-    if shrink:
-        squeeze = sorted(perm.index(a) for a in shrink)
+                               c.const_int64([perm.index(a) for a in axes], hint + "_axes"),
+                               c.const_int64(steps, hint + "_steps")], hint)[0]
+    squeeze = sorted(perm.index(a) for a in shrink if a in perm)
+    if squeeze:
         out = c.node("Squeeze", [out, c.const_int64(squeeze, hint + "_sq")], hint)[0]
-        perm = _reduced_perm(perm, shrink)
-    elif not axes:
+    elif not cuts:
         out = c.node("Identity", [out], hint)[0]
-    c.set(y, out, perm)
+    c.set(y, out, _reduced_perm(perm, shrink) if shrink else perm)
 
 
 def op_depth_to_space(c: Converter, op):
