@@ -113,8 +113,8 @@ def cmd_track(mimic, args) -> int:
 
 
 def cmd_bench(mimic, args) -> int:
-    from mimic.docs import bench
-    return bench.main(args)
+    from mimic.addon import benchmark
+    return benchmark.main(args)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,8 +1,9 @@
 """The tracking pipeline: frame source → shot cuts → detection/tracking → landmarks → pose → estimator.
 
 ``track_video`` is the one entry point the CLI, the Blender operators and pipeline scripts use.
-Decoding runs in a background thread (``prefetch``) so it overlaps inference; shot-cut
-decisions need one frame of look-ahead, so frame ``i`` is processed once ``i+1`` is decoded.
+Decoding, shot-cut detection (which needs one frame of look-ahead) and the tracker's scheduled
+detector runs happen in a background thread (``prefetch`` frames ahead) so they overlap the
+main thread's landmark and coefficient inference on a second core.
 """
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ from .progress import Cancelled, Progress
 from .shots import ShotCutDetector
 from .tracker import FaceTracker, TrackerOptions
 from .tracks import Tracks
-from .video import open_source
+from .video import in_background, open_source
 
 
 class NoFaceWarning(UserWarning):
@@ -31,9 +32,9 @@ class RunStats:
     """Wall-clock seconds per stage of one run (for benchmarks and progress reports)."""
     frames: int = 0
     total: float = 0.0
-    wait_decode: float = 0.0
-    shots: float = 0.0
-    stages: dict = field(default_factory=dict)
+    wait_decode: float = 0.0                            # main thread waiting for the background thread
+    stages: dict = field(default_factory=dict)          # main-thread seconds per stage
+    background: dict = field(default_factory=dict)      # background-thread seconds (shot cuts, scheduled detection)
     detector_frames: int = 0
 
 
@@ -53,40 +54,51 @@ def track_video(path: str | Path, *, fps: float | None = None, estimator: str | 
     source = open_source(path, fps=fps)
     est = estimators.create(estimator)
     tracker = FaceTracker(est, options)
-    shots = ShotCutDetector()
     times: list[float] = []
     cuts: list[int] = []
     total = source.declared_frame_count
     run = stats if stats is not None else RunStats()
-    t_shots = t_wait = 0.0
+    t_wait = 0.0
+    background = {"shots": 0.0, "detect": 0.0}
 
-    def handle(frame, cut: bool) -> None:
-        if cut:
-            cuts.append(frame.index)
-        tracker.update(frame.index, frame.image, cut)
-        if progress is not None:
-            done = frame.index + 1
-            if progress(Progress("tracking", done, max(total or 0, done), time.perf_counter() - t_start)) is False:
-                raise Cancelled("tracking cancelled")
+    def analysed():
+        """Decode + shot cuts (one frame look-ahead) + scheduled detections, off the main thread."""
+        shots = ShotCutDetector()
+        pending = None
 
-    pending = None
-    frames = source.iter_frames(prefetch=prefetch)
+        def finish(frame, cut):
+            t0 = time.perf_counter()
+            dets = tracker.detect(frame.image) if tracker.scheduled(frame.index, cut) else None
+            background["detect"] += time.perf_counter() - t0
+            return frame, cut, dets
+
+        for frame in source.iter_frames():
+            t0 = time.perf_counter()
+            decision = shots.push(frame.image)
+            background["shots"] += time.perf_counter() - t0
+            if pending is not None:
+                yield finish(pending, bool(decision))
+            pending = frame
+        if pending is not None:
+            yield finish(pending, shots.flush())
+
+    items = in_background(analysed(), prefetch) if prefetch > 0 else analysed()
     try:
         t0 = time.perf_counter()
-        for frame in frames:
-            t1 = time.perf_counter()
-            t_wait += t1 - t0
+        for frame, cut, dets in items:
+            t_wait += time.perf_counter() - t0
             times.append(frame.time)
-            decision = shots.push(frame.image)
-            t_shots += time.perf_counter() - t1
-            if pending is not None:
-                handle(pending, bool(decision))
-            pending = frame
+            if cut:
+                cuts.append(frame.index)
+            tracker.update(frame.index, frame.image, cut, dets)
+            if progress is not None:
+                done = frame.index + 1
+                event = Progress("tracking", done, max(total or 0, done), time.perf_counter() - t_start)
+                if progress(event) is False:
+                    raise Cancelled("tracking cancelled")
             t0 = time.perf_counter()
-        if pending is not None:
-            handle(pending, shots.flush())
     finally:
-        close = getattr(frames, "close", None)
+        close = getattr(items, "close", None)
         if close is not None:
             close()
     tracks = tracker.finish()
@@ -95,8 +107,9 @@ def track_video(path: str | Path, *, fps: float | None = None, estimator: str | 
                     source.declared_frame_count, np.asarray(times, np.float64), cuts,
                     tracker.stats.detector_frames, est.name, tracks)
     run.frames, run.total = n, time.perf_counter() - t_start
-    run.wait_decode, run.shots = t_wait, t_shots
+    run.wait_decode = t_wait
     run.stages, run.detector_frames = dict(tracker.stats.seconds), tracker.stats.detector_frames
+    run.background = dict(background)
     if not tracks:
         warnings.warn(f"no face found in {source.path.name} ({n} frames)", NoFaceWarning, stacklevel=2)
     return result

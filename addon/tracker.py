@@ -1,8 +1,8 @@
 """Multi-face tracking as in the seed thesis: each frame's face box comes from the previous frame's landmarks.
 
-The detector runs only when needed: on the first frame, when there is no face, after a shot cut,
-when a tracked face is lost (presence drops or its box leaves the frame) and every
-``redetect_interval`` frames to pick up faces entering the shot. Track ids are stable: a face
+The detector runs only when needed: when there is no face, after a shot cut, when a tracked face
+is lost (presence drops or its box leaves the frame) and every ``redetect_interval`` frames to
+pick up faces entering the shot (those scheduled runs can be computed ahead, off the main thread). Track ids are stable: a face
 lost for a few frames and found again at the same place keeps its id; a shot cut ends every
 track. Per-frame results go into compact growable numpy buffers (memory flat in clip length).
 """
@@ -90,7 +90,6 @@ class FaceTracker:
         self.finished: list[Track] = []
         self.next_id = 0
         self.shot = 0
-        self.last_detect = -10**9
         self.stats = TrackerStats()
 
     # -- helpers -------------------------------------------------------------------------------
@@ -98,18 +97,29 @@ class FaceTracker:
         if live.buffer.n:
             self.finished.append(live.buffer.freeze(live.id))
 
-    def _detect(self, image: np.ndarray) -> list[Detection]:
-        t0 = time.perf_counter()
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Faces found by every detector, merged (thread-safe: the pipeline calls it ahead of time)."""
         found: list[Detection] = []
         for det in self.detectors:
             found.extend(det(image))
-        self.stats.detector_frames += 1
-        self.stats.seconds["detect"] += time.perf_counter() - t0
         if len(found) > 1 and len(self.detectors) > 1:
             boxes = np.array([d.box for d in found])
             kps = np.array([d.keypoints for d in found])
             scores = np.array([d.score for d in found])
             found = weighted_nms(boxes, kps, scores, 0.3)
+        return found
+
+    def scheduled(self, index: int, cut: bool) -> bool:
+        """Whether frame ``index`` gets a detector run whatever the tracking state (periodic, or a cut)."""
+        return cut or index % self.opt.redetect_interval == 0
+
+    def _detect(self, image: np.ndarray, ready: list[Detection] | None) -> list[Detection]:
+        self.stats.detector_frames += 1
+        if ready is not None:
+            return ready
+        t0 = time.perf_counter()
+        found = self.detect(image)
+        self.stats.seconds["detect"] += time.perf_counter() - t0
         return found
 
     def _landmarks(self, image, roi):
@@ -140,7 +150,10 @@ class FaceTracker:
         return side >= self.opt.min_face_px and roi_mod.inside_fraction(box, width, height) >= self.opt.min_inside
 
     # -- main step -------------------------------------------------------------------------------
-    def update(self, index: int, image: np.ndarray, cut: bool = False) -> None:
+    def update(self, index: int, image: np.ndarray, cut: bool = False,
+               detections: list[Detection] | None = None) -> None:
+        """Process frame ``index``. ``cut``: it starts a new shot. ``detections``: the detector's result
+        for this frame if it was computed ahead of time (see ``scheduled``)."""
         h, w = image.shape[:2]
         opt = self.opt
         if cut:
@@ -172,10 +185,9 @@ class FaceTracker:
         self.active = [o[0] for o in observed]
 
         # 2. detect when needed
-        if cut or lost or not self.active or index - self.last_detect >= opt.redetect_interval:
-            self.last_detect = index
+        if lost or not self.active or self.scheduled(index, cut):
             boxes = [roi_mod.landmark_box(o[1]) for o in observed]
-            for det in self._detect(image):
+            for det in self._detect(image, detections):
                 if len(observed) >= opt.max_faces:
                     break
                 cx, cy = (det.box[0] + det.box[2]) / 2, (det.box[1] + det.box[3]) / 2

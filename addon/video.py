@@ -241,7 +241,7 @@ class FrameSource:
         """
         n = self.prefetch if prefetch is None else int(prefetch)
         if n > 0:
-            return _prefetched(self._decode(), n)
+            return in_background(self._decode(), n)
         return self._decode()
 
     def count_frames(self) -> int:
@@ -350,8 +350,12 @@ class _Failure:
         self.exc = exc
 
 
-def _prefetched(frames: Iterator[Frame], size: int) -> Iterator[Frame]:
-    """Run ``frames`` in a background thread, ``size`` items ahead of the consumer."""
+def in_background(frames: Iterator, size: int) -> Iterator:
+    """Run the generator ``frames`` in a background thread, ``size`` items ahead of the consumer.
+
+    Used for decoding, and by the pipeline to run per-frame analysis that needs no tracking state
+    (shot cuts, scheduled detections) beside decoding, on the second core.
+    """
     q: queue.Queue = queue.Queue(maxsize=size)
     stop = threading.Event()
 

@@ -110,6 +110,7 @@ class Converter:
         self.values: dict[int, dict[tuple[int, ...], str]] = {}
         self.nodes: list[onnx.NodeProto] = []
         self.bcast: dict[tuple, str] = {}  # (tensor, layout, rank) -> broadcast-ready constant
+        self.real_channels: dict[int, int] = {}  # widened tensors (see pad_channels) -> real channel count
         self.initializers: list[onnx.TensorProto] = []
         self.used_names: set[str] = set()
 
@@ -237,6 +238,49 @@ class Converter:
             return self.node("Tanh", [name], hint + "_tanh")[0]
         raise NotImplementedError(f"fused activation {act}")
 
+    # ------------------------------------------------------------------ channel padding
+    def pad_channels(self, skipped: set[int]) -> None:
+        """Widen convolution-land tensors to a multiple of CHANNEL_BLOCK channels (extra channels hold 0).
+
+        onnxruntime's NCHWc kernels need block-aligned channel counts for depthwise convolutions, pooling
+        and additions; a BlazeFace detector with 24/28/42/88 channels otherwise drops back to NCHW and
+        reorders around those ops. Tensors are widened by groups that must share a channel count (an
+        elementwise op's inputs and output, a depthwise conv's input and output, ...) and only where every
+        producer and consumer is an op whose handler pads its weights to match (``PADDABLE``); convolutions
+        and channel PADs (identity 1x1 convs) separate the groups. Everything else sees real widths."""
+        parent: dict[int, int] = {}
+
+        def find(t):
+            while parent.setdefault(t, t) != t:
+                t = parent[t]
+            return t
+
+        bad: set[int] = set()
+        for k, (ins, outs) in enumerate(self.io):
+            data = [t for t in ins if t >= 0 and t not in self.consts] + list(outs)
+            if k in skipped or not _paddable(self, k):
+                bad.update(data)
+                continue
+            for t in data:
+                find(t)
+            if self.opcodes[k] != "CONV_2D" and _channel_pad(self, k) is None:  # same channel count: one group
+                for t in data[1:]:
+                    parent[find(t)] = find(data[0])
+        bad.update(int(t) for t in self.graph.InputsAsNumpy())
+        bad.update(int(t) for t in self.graph.OutputsAsNumpy())
+        groups: dict[int, list[int]] = {}
+        for t in parent:
+            groups.setdefault(find(t), []).append(t)
+        for members in groups.values():
+            if any(m in bad or len(self.shapes[m]) != 4 for m in members):
+                continue
+            for m in members:
+                n, h, w, ch = self.shapes[m]
+                wide = -(-ch // CHANNEL_BLOCK) * CHANNEL_BLOCK
+                if wide != ch:
+                    self.real_channels[m] = ch
+                    self.shapes[m] = (n, h, w, wide)
+
     # ------------------------------------------------------------------ driver
     def convert(self) -> onnx.ModelProto:
         g = self.graph
@@ -271,6 +315,8 @@ class Converter:
                     covered, emit = hit
                     done.update(covered)
                     fused[max(covered)] = emit
+        if self.nchwc:
+            self.pad_channels(done)
         for k, op in enumerate(ops):
             if k in fused:
                 fused[k]()
@@ -369,6 +415,50 @@ def _io(op):
     return [int(i) for i in op.InputsAsNumpy()], [int(i) for i in op.OutputsAsNumpy()]
 
 
+def fit(array: np.ndarray, axis: int, size: int) -> np.ndarray:
+    """Zero-pad ``array`` along ``axis`` to ``size`` (weights matching widened channels)."""
+    extra = size - array.shape[axis]
+    if extra == 0:
+        return array
+    widths = [(0, 0)] * array.ndim
+    widths[axis] = (0, extra)
+    return np.pad(array, widths)
+
+
+def _channel_pad(c: Converter, k: int):
+    """(before, after) if operator k is a PAD of zero channels only (a widening residual shortcut)."""
+    ins, _ = c.io[k]
+    if c.opcodes[k] != "PAD" or ins[1] not in c.consts or len(c.shapes[ins[0]]) != 4:
+        return None
+    p = c.consts[ins[1]].astype(np.int64)
+    return None if p[[0, 1, 2]].any() else (int(p[3, 0]), int(p[3, 1]))
+
+
+def _spatial_pad(c: Converter, k: int) -> bool:
+    ins, _ = c.io[k]
+    if c.opcodes[k] != "PAD" or ins[1] not in c.consts or len(c.shapes[ins[0]]) != 4:
+        return False
+    p = c.consts[ins[1]]
+    return not p[[0, 3]].any()
+
+
+def _paddable(c: Converter, k: int) -> bool:
+    """Whether operator k's handler copes with widened channels (see Converter.pad_channels)."""
+    op, (ins, _) = c.opcodes[k], c.io[k]
+    if op == "CONV_2D":
+        return ins[1] in c.consts and c.consts[ins[1]].shape[3] == c.shapes[ins[0]][3]  # not grouped
+    if op == "DEPTHWISE_CONV_2D":
+        return ins[1] in c.consts and c.consts[ins[1]].shape[3] == c.shapes[ins[0]][3]  # multiplier 1
+    if op == "PAD":  # zero channels only (an identity 1x1 conv) or spatial only (a Pad, channels untouched)
+        return _channel_pad(c, k) is not None or _spatial_pad(c, k)
+    if op == "PRELU":
+        alpha = c.consts.get(ins[1])
+        return alpha is not None and all(d == 1 for d in alpha.shape[:-1])
+    if op in ("ADD", "SUB", "MUL"):
+        return all(t not in c.consts and c.shapes[t] == c.shapes[c.io[k][1][0]] for t in ins)
+    return op in ("RELU", "RELU6", "TANH", "LOGISTIC", "MAX_POOL_2D", "AVERAGE_POOL_2D", "RESIZE_BILINEAR")
+
+
 def _same_pads(in_hw, kernel, strides, dilations) -> list[int]:
     """TFLite SAME padding (extra pixel at the end) as ONNX pads [top, left, bottom, right]."""
     begin, end = [], []
@@ -389,17 +479,17 @@ def op_conv_2d(c: Converter, op, depthwise: bool = False):
     bias = rest[0] if rest and rest[0] >= 0 else None
     o = c.options(op, tflite.DepthwiseConv2DOptions if depthwise else tflite.Conv2DOptions)
     n, h, wd, cin = c.shapes[x]
+    cout = c.shapes[y][3]
     if w not in c.consts:
         raise NotImplementedError("convolution with non-constant weights")
     weights = c.consts[w].astype(np.float32)
+    kernel = weights.shape[1:3]
     if depthwise:  # [1, KH, KW, Cin*M] -> [Cin*M, 1, KH, KW], one group per input channel
-        kernel = weights.shape[1:3]
-        weights = weights[0].transpose(2, 0, 1)[:, None]
+        weights = fit(weights[0].transpose(2, 0, 1)[:, None], 0, cout)
         group = cin
     else:  # [O, KH, KW, I] -> [O, I, KH, KW]; I < Cin means a grouped convolution
-        kernel = weights.shape[1:3]
-        group = cin // weights.shape[3]
-        weights = weights.transpose(0, 3, 1, 2)
+        group = c.real_channels.get(x, cin) // weights.shape[3]
+        weights = fit(fit(weights.transpose(0, 3, 1, 2), 0, cout), 1, cin // group)
     strides = [o.StrideH(), o.StrideW()]
     dilations = [o.DilationHFactor(), o.DilationWFactor()]
     hint = c.name_of(y)
@@ -434,7 +524,7 @@ def op_conv_2d(c: Converter, op, depthwise: bool = False):
         return
     inputs = [c.get(x, NCHW), c.initializer(weights, hint + "_w")]
     if bias is not None:
-        inputs.append(c.initializer(c.consts[bias].astype(np.float32), hint + "_b"))
+        inputs.append(c.initializer(fit(c.consts[bias].astype(np.float32).reshape(-1), 0, cout), hint + "_b"))
     out = c.node("Conv", inputs, hint, kernel_shape=list(kernel), strides=strides, dilations=dilations,
                  pads=_conv_pads(o.Padding(), (h, wd), kernel, strides, dilations), group=group)[0]
     c.set(y, c.activation(out, o.FusedActivationFunction(), hint), NCHW)
@@ -507,9 +597,11 @@ def op_prelu(c: Converter, op):
     hint = c.name_of(y)
     slope = c.consts.get(alpha)
     channels = c.shapes[x][-1]
-    per_channel = slope is not None and all(d == 1 for d in slope.shape[:-1]) and slope.size in (1, channels)
+    per_channel = (slope is not None and all(d == 1 for d in slope.shape[:-1])
+                   and slope.size in (1, c.real_channels.get(x, channels)))
     if c.nchwc and perm == NCHW and per_channel:
-        a = np.broadcast_to(slope.reshape(-1).astype(np.float32), (channels,))
+        a = slope.reshape(-1).astype(np.float32)
+        a = fit(a, 0, channels) if a.size > 1 else np.broadcast_to(a, (channels,))
         ones = c.initializer(-np.ones((channels, 1, 1, 1), np.float32), hint + "_neg_w")
         scale = c.initializer((1.0 - a).reshape(channels, 1, 1, 1), hint + "_scale_w")
         src = c.get(x, perm)
@@ -525,6 +617,9 @@ def op_prelu(c: Converter, op):
 def op_pad(c: Converter, op):
     (x, pads, *rest), (y,) = _io(op)
     perm = c.home(x)
+    users = c.users.get(y, [])
+    if len(perm) == 4 and users and all(u >= 0 and c.opcodes[u] in ("CONV_2D", "DEPTHWISE_CONV_2D") for u in users):
+        perm = NCHW  # padding that only feeds convolutions: in their layout, so onnxruntime folds it into them
     p = c.consts[pads].astype(np.int64)
     if not covers(perm, c.shapes[y]):
         perm = identity(len(perm) if len(perm) == len(c.shapes[x]) else len(c.shapes[x]))
@@ -533,12 +628,14 @@ def op_pad(c: Converter, op):
     if c.nchwc and perm == NCHW and value == 0.0 and not p[[0, 1, 2]].any():
         # Zero channels appended/prepended (residual blocks that widen): a 1x1 Conv with an identity
         # block keeps onnxruntime's NCHWc layout (and fuses into the following Add) where a Pad breaks it.
-        cin, before, after = c.shapes[x][3], int(p[3, 0]), int(p[3, 1])
-        eye = np.zeros((before + cin + after, cin, 1, 1), np.float32)
-        eye[before + np.arange(cin), np.arange(cin)] = 1.0
+        real = c.real_channels.get(x, c.shapes[x][3])
+        eye = np.zeros((c.shapes[y][3], c.shapes[x][3], 1, 1), np.float32)
+        eye[int(p[3, 0]) + np.arange(real), np.arange(real)] = 1.0
         out = c.node("Conv", [c.get(x, perm), c.initializer(eye, hint + "_w")], hint, kernel_shape=[1, 1])[0]
         c.set(y, out, perm)
         return
+    if (x in c.real_channels or y in c.real_channels) and (perm != NCHW or p[3].any()):
+        raise AssertionError("widened channels reached a channel Pad")  # see _paddable
     onnx_pads = [int(p[a, 0]) for a in perm] + [int(p[a, 1]) for a in perm]
     inputs = [c.get(x, perm), c.const_int64(onnx_pads, c.name_of(y) + "_pads")]
     if rest and rest[0] >= 0:  # PADV2 constant value
@@ -782,6 +879,7 @@ def match_layer_norm(c: Converter, k: int):
 
 FUSIONS = [match_layer_norm]
 FOLDABLE = {"DEQUANTIZE", "DENSIFY"}
+CHANNEL_BLOCK = 16  # onnxruntime's NCHWc block on AVX-512 (8 on AVX2 divides it)
 
 OPS = {
     "CONV_2D": op_conv_2d,
