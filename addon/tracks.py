@@ -132,7 +132,7 @@ def save(tracks: Tracks, path: str | Path) -> Path:
         tmp.write_text(json.dumps(doc, separators=(",", ":")))
         if tracks.tracks:
             with open(side, "wb") as fh:
-                np.savez_compressed(fh, **{f"track_{t.id}": t.landmarks.astype(np.float32) for t in tracks.tracks})
+                np.savez(fh, **{f"track_{t.id}": t.landmarks.astype(np.float32) for t in tracks.tracks})
         tmp.replace(path)
     except OSError as exc:
         raise OutputError(f"cannot write {path}: {exc.strerror or exc}") from None
