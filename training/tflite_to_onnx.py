@@ -7,14 +7,21 @@ time (float16 ``DEQUANTIZE`` and sparse ``DENSIFY`` never appear in the ONNX gra
 
 Layout: TFLite is NHWC, ONNX convolutions and pooling are NCHW. Every TFLite tensor is tracked together
 with the layout its ONNX value is stored in: a tuple ``perm`` of TFLite axes, ``onnx_value.shape[i] ==
-tflite_shape[perm[i]]``, which may leave out size-1 axes (the MLP-Mixer runs on 2-D values). So a run of convolutions stays NCHW end to end; a Transpose is only inserted where an op needs a layout
-the value is not in yet (RESHAPE, graph outputs, ...). Layout-aware ops (elementwise, CONCATENATION,
-MEAN/SUM, STRIDED_SLICE, PAD) remap their axes instead, and TRANSPOSE becomes a pure relabelling.
+tflite_shape[perm[i]]``, which may leave out size-1 axes (the MLP-Mixer runs on 2-D values). So a run of
+convolutions stays NCHW end to end and a Transpose is only inserted where an op needs a layout the value
+is not in yet (RESHAPE, graph outputs, ...). Layout-aware ops (elementwise, CONCATENATION, MEAN/SUM,
+STRIDED_SLICE, PAD) remap their axes instead, and TRANSPOSE becomes a pure relabelling.
+
+Speed (onnxruntime, CPU provider): 1x1 convolutions outside NCHW become Gemm/MatMul, TF's spelled-out
+layer normalisation becomes one LayerNormalization, and (``nchwc=True``, the default) the graph is shaped
+for onnxruntime's x86 NCHWc kernels: PRELU as depthwise 1x1 convs, zero channel padding as identity 1x1
+convs, channel counts widened to a multiple of 16. Without that the landmark model ran 2x slower than
+LiteRT; with it every model is within about 10 % of LiteRT or faster (``--bench``).
 
 Usage::
 
     python training/tflite_to_onnx.py IN.tflite OUT.onnx   # convert one model
-    python training/tflite_to_onnx.py --all                # convert the five face models into models/
+    python training/tflite_to_onnx.py --all                # rebuild models/ via training/build_models.py
     python training/tflite_to_onnx.py --bench              # time ONNX (onnxruntime) vs TFLite (ai-edge-litert)
 """
 from __future__ import annotations
@@ -52,8 +59,6 @@ NUMPY_TYPES = {
     TensorType.INT64: np.int64, TensorType.INT8: np.int8, TensorType.UINT8: np.uint8,
     TensorType.INT16: np.int16, TensorType.BOOL: np.bool_,
 }
-ONNX_TYPES = {np.dtype(np.float32): TensorProto.FLOAT, np.dtype(np.int32): TensorProto.INT32,
-              np.dtype(np.int64): TensorProto.INT64}
 
 
 def identity(rank: int) -> tuple[int, ...]:
@@ -89,11 +94,11 @@ def sanitize(name: str) -> str:
 
 
 class Converter:
-    """One TFLite subgraph -> one ONNX graph. Handlers in ``OPS`` are small functions ``(conv, op)``."""
+    """One TFLite subgraph -> one ONNX graph. Handlers in ``OPS`` are small functions ``(converter, op)``."""
 
     def __init__(self, data: bytes, nchwc: bool = True):
         self.data = data
-        # Lower PRelu and channel padding to ops onnxruntime's x86 NCHWc layout keeps blocked (see op_prelu).
+        # shape the graph for onnxruntime's NCHWc kernels (op_prelu, op_pad, pad_channels)
         self.nchwc = nchwc
         self.model = tflite.Model.GetRootAsModel(data, 0)
         if self.model.SubgraphsLength() != 1:
@@ -240,14 +245,16 @@ class Converter:
 
     # ------------------------------------------------------------------ channel padding
     def pad_channels(self, skipped: set[int]) -> None:
-        """Widen convolution-land tensors to a multiple of CHANNEL_BLOCK channels (extra channels hold 0).
+        """Widen convolution-land tensors to a multiple of CHANNEL_BLOCK channels.
 
         onnxruntime's NCHWc kernels need block-aligned channel counts for depthwise convolutions, pooling
         and additions; a BlazeFace detector with 24/28/42/88 channels otherwise drops back to NCHW and
         reorders around those ops. Tensors are widened by groups that must share a channel count (an
         elementwise op's inputs and output, a depthwise conv's input and output, ...) and only where every
-        producer and consumer is an op whose handler pads its weights to match (``PADDABLE``); convolutions
-        and channel PADs (identity 1x1 convs) separate the groups. Everything else sees real widths."""
+        producer and consumer is an op whose handler pads its weights to match (``_paddable``);
+        convolutions and channel PADs (identity 1x1 convs) separate the groups. The extra channels hold
+        finite values (zeros, or 0.5 after a sigmoid) that only per-channel ops and zero weights see, so
+        they never reach a real channel; everything else sees real widths."""
         parent: dict[int, int] = {}
 
         def find(t):
@@ -622,7 +629,7 @@ def op_pad(c: Converter, op):
         perm = NCHW  # padding that only feeds convolutions: in their layout, so onnxruntime folds it into them
     p = c.consts[pads].astype(np.int64)
     if not covers(perm, c.shapes[y]):
-        perm = identity(len(perm) if len(perm) == len(c.shapes[x]) else len(c.shapes[x]))
+        perm = identity(len(c.shapes[x]))
     value = float(c.consts[rest[0]].reshape(())) if rest and rest[0] >= 0 else 0.0
     hint = c.name_of(y)
     if c.nchwc and perm == NCHW and value == 0.0 and not p[[0, 1, 2]].any():
@@ -882,65 +889,71 @@ FOLDABLE = {"DEQUANTIZE", "DENSIFY"}
 CHANNEL_BLOCK = 16  # onnxruntime's NCHWc block on AVX-512 (8 on AVX2 divides it)
 
 OPS = {
+    # the ops of the five face models (checked against LiteRT by tests/test_model_conversion.py)
     "CONV_2D": op_conv_2d,
     "DEPTHWISE_CONV_2D": op_depthwise_conv_2d,
     "MAX_POOL_2D": _pool("MaxPool"),
-    "AVERAGE_POOL_2D": _pool("AveragePool"),
     "ADD": _binary("Add", tflite.AddOptions),
     "SUB": _binary("Sub", tflite.SubOptions),
     "MUL": _binary("Mul", tflite.MulOptions),
     "DIV": _binary("Div", tflite.DivOptions),
     "SQUARED_DIFFERENCE": _binary("SquaredDifference"),
-    "MAXIMUM": _binary("Max"),
-    "MINIMUM": _binary("Min"),
     "NEG": _unary("Neg"),
     "RELU": _unary("Relu"),
-    "RELU6": op_relu6,
     "LOGISTIC": _unary("Sigmoid"),
-    "TANH": _unary("Tanh"),
     "SQRT": _unary("Sqrt"),
     "RSQRT": _unary("Sqrt", "Reciprocal"),
-    "EXP": _unary("Exp"),
-    "ABS": _unary("Abs"),
-    "HARD_SWISH": _unary("HardSwish"),
     "PRELU": op_prelu,
     "PAD": op_pad,
-    "PADV2": op_pad,
     "RESHAPE": op_reshape,
     "CONCATENATION": op_concatenation,
     "MEAN": _reduce("ReduceMean"),
     "SUM": _reduce("ReduceSum"),
-    "REDUCE_MAX": _reduce("ReduceMax"),
     "TRANSPOSE": op_transpose,
     "STRIDED_SLICE": op_strided_slice,
     "DEPTH_TO_SPACE": op_depth_to_space,
-    "SPACE_TO_DEPTH": op_space_to_depth,
     "RESIZE_BILINEAR": op_resize_bilinear,
     "DEQUANTIZE": op_dequantize,
     "DENSIFY": op_densify,
+    # one-to-one extras through the same handlers (no model here uses them)
+    "AVERAGE_POOL_2D": _pool("AveragePool"),
+    "MAXIMUM": _binary("Max"),
+    "MINIMUM": _binary("Min"),
+    "RELU6": op_relu6,
+    "TANH": _unary("Tanh"),
+    "EXP": _unary("Exp"),
+    "ABS": _unary("Abs"),
+    "HARD_SWISH": _unary("HardSwish"),
+    "PADV2": op_pad,
+    "REDUCE_MAX": _reduce("ReduceMax"),
+    "SPACE_TO_DEPTH": op_space_to_depth,
 }
 
 
 # ---------------------------------------------------------------------- public API
-def convert_bytes(data: bytes) -> onnx.ModelProto:
-    return Converter(data).convert()
+def convert_bytes(data: bytes, nchwc: bool = True) -> onnx.ModelProto:
+    return Converter(data, nchwc=nchwc).convert()
 
 
-def convert(tflite_path, onnx_path) -> None:
-    """Convert ``tflite_path`` to an ONNX model at ``onnx_path`` (opset 17, IR 8, same I/O names and shapes)."""
-    model = convert_bytes(Path(tflite_path).read_bytes())
+def convert(tflite_path, onnx_path, *, nchwc: bool = True) -> None:
+    """Convert ``tflite_path`` to an ONNX model at ``onnx_path`` (opset 17, IR 8, same I/O names and shapes).
+
+    ``nchwc=False`` skips the lowerings for onnxruntime's x86 NCHWc kernels (PRelu as depthwise 1x1
+    convs, channel pads as identity convs, widened channels): a plainer graph, faster where those kernels
+    do not run (measured with graph optimisation below ORT_ENABLE_ALL), 2x slower for the landmark model
+    where they do."""
+    model = convert_bytes(Path(tflite_path).read_bytes(), nchwc=nchwc)
     Path(onnx_path).parent.mkdir(parents=True, exist_ok=True)
     onnx.save(model, str(onnx_path))
 
 
-def convert_all(sources: Path = SOURCES, models: Path = MODELS) -> dict[str, Path]:
-    out = {}
-    for stem in FACE_MODELS:
-        dest = models / f"{stem}.onnx"
-        convert(sources / f"{stem}.tflite", dest)
-        out[stem] = dest
-        print(f"  {stem}: {dest.relative_to(ROOT) if dest.is_relative_to(ROOT) else dest}", file=sys.stderr)
-    return out
+def convert_all() -> None:
+    """Rebuild models/ the project's way (training/build_models.py: the five face models converted here,
+    the other bundled models and models/manifest.json, whose hashes the run-time loader checks)."""
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    import build_models
+
+    build_models.build()
 
 
 # ---------------------------------------------------------------------- benchmark
@@ -955,21 +968,29 @@ def _median_ms(fn, runs: int, warmup: int = 10) -> float:
     return float(np.median(times) * 1e3)
 
 
+def _single_thread_session(ort, path: Path):
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
 def bench(stems=FACE_MODELS, runs: int = 100) -> list[tuple[str, float, float]]:
-    """Median single-thread latency (ms) of each converted model in onnxruntime vs the TFLite in LiteRT."""
+    """Median single-thread latency (ms) of each converted model in onnxruntime (CPU provider, default
+    graph optimisations) vs the TFLite in LiteRT (its default XNNPACK delegate), on the same input."""
+    import tempfile
+
     import onnxruntime as ort
     from ai_edge_litert.interpreter import Interpreter
 
     rows = []
     rng = np.random.default_rng(0)
     for stem in stems:
-        src, dst = SOURCES / f"{stem}.tflite", MODELS / f"{stem}.onnx"
-        if not dst.exists():
-            convert(src, dst)
-        opts = ort.SessionOptions()
-        opts.intra_op_num_threads = 1
-        opts.inter_op_num_threads = 1
-        sess = ort.InferenceSession(str(dst), opts, providers=["CPUExecutionProvider"])
+        src = SOURCES / f"{stem}.tflite"
+        with tempfile.TemporaryDirectory(prefix="mimic_bench_") as tmp:
+            dst = Path(tmp) / f"{stem}.onnx"
+            convert(src, dst)  # what the converter produces now (models/ is left alone)
+            sess = _single_thread_session(ort, dst)
         interp = Interpreter(model_path=str(src), num_threads=1)
         interp.allocate_tensors()
         detail = interp.get_input_details()[0]
@@ -993,7 +1014,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("input", nargs="?", help="TFLite model")
     parser.add_argument("output", nargs="?", help="ONNX model to write")
-    parser.add_argument("--all", action="store_true", help="convert the five face models into models/")
+    parser.add_argument("--all", action="store_true", help="rebuild models/ (runs training/build_models.py)")
     parser.add_argument("--bench", action="store_true", help="time ONNX vs TFLite single-threaded")
     parser.add_argument("--runs", type=int, default=100)
     args = parser.parse_args(argv)
