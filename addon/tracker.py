@@ -9,6 +9,8 @@ track. Per-frame results go into compact growable numpy buffers (memory flat in 
 from __future__ import annotations
 
 import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -48,11 +50,19 @@ class _Buffer:
         self.cols = {k: np.empty((capacity, *s), d) for k, (s, d) in self.SHAPES.items()}
 
     def append(self, **row) -> None:
+        """Add a row; columns not given are NaN until ``set`` fills them."""
         if self.n == len(self.cols["frames"]):
             self.cols = {k: np.concatenate([v, np.empty_like(v)]) for k, v in self.cols.items()}
-        for k, v in row.items():
-            self.cols[k][self.n] = v
+        for k, col in self.cols.items():
+            if k in row:
+                col[self.n] = row[k]
+            elif col.dtype.kind == "f":
+                col[self.n] = np.nan
         self.n += 1
+
+    def set(self, row: int, **values) -> None:
+        for k, v in values.items():
+            self.cols[k][row] = v
 
     def freeze(self, track_id: int) -> Track:
         return Track(track_id, **{k: v[:self.n].copy() for k, v in self.cols.items()})
@@ -78,6 +88,8 @@ class TrackerStats:
 class FaceTracker:
     """Feed frames in order with ``update``; collect finished tracks with ``finish``."""
 
+    MAX_PENDING = 8   # faces awaiting pose/coefficients before the main thread waits for the worker
+
     def __init__(self, estimator: Estimator, options: TrackerOptions | None = None):
         self.opt = options or TrackerOptions()
         self.estimator = estimator
@@ -91,9 +103,14 @@ class FaceTracker:
         self.next_id = 0
         self.shot = 0
         self.stats = TrackerStats()
+        # head pose and coefficients need nothing from later frames: a worker thread computes them
+        # while the main thread runs the next frame's landmarks (bounded queue, results kept in order)
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mimic-estimate")
+        self._pending: deque = deque()
 
     # -- helpers -------------------------------------------------------------------------------
     def _end(self, live: _Live) -> None:
+        self._collect(block=True)
         if live.buffer.n:
             self.finished.append(live.buffer.freeze(live.id))
 
@@ -218,20 +235,32 @@ class FaceTracker:
             kept.append(o)
         self.active = [o[0] for o in kept]
 
-        # 4. per-face results
+        # 4. per-face results: the row now, head pose and coefficients from the worker thread
         for live, lms, presence, detected, roi in kept:
-            t0 = time.perf_counter()
-            hp = pose_mod.head_pose(lms, w, h)
-            t1 = time.perf_counter()
-            coeffs = self.estimator.estimate(FaceObservation(image, lms, roi))
-            t2 = time.perf_counter()
-            self.stats.seconds["pose"] += t1 - t0
-            self.stats.seconds["estimate"] += t2 - t1
             live.buffer.append(frames=index, box=roi_mod.landmark_box(lms), presence=presence, detected=detected,
-                               landmarks=lms, rotation=hp.rotation, translation=hp.translation, gaze=hp.gaze,
-                               coefficients=coeffs)
+                               landmarks=lms)
+            job = self._worker.submit(self._analyse, FaceObservation(image, lms, roi), w, h)
+            self._pending.append((live.buffer, live.buffer.n - 1, job))
             live.landmarks = lms
             live.last_frame = index
+        self._collect(block=len(self._pending) > self.MAX_PENDING)
+
+    def _analyse(self, face: FaceObservation, w: int, h: int):
+        """Head pose and coefficients of one face (runs in the worker thread; no tracker state touched)."""
+        t0 = time.perf_counter()
+        hp = pose_mod.head_pose(face.landmarks, w, h)
+        t1 = time.perf_counter()
+        coeffs = self.estimator.estimate(face)
+        return hp, coeffs, t1 - t0, time.perf_counter() - t1
+
+    def _collect(self, block: bool = False) -> None:
+        """Write finished worker results into their rows, oldest first (all of them when ``block``)."""
+        while self._pending and (block or self._pending[0][2].done()):
+            buffer, row, job = self._pending.popleft()
+            hp, coeffs, t_pose, t_est = job.result()
+            buffer.set(row, rotation=hp.rotation, translation=hp.translation, gaze=hp.gaze, coefficients=coeffs)
+            self.stats.seconds["pose"] += t_pose
+            self.stats.seconds["estimate"] += t_est
 
     def _new_id(self) -> int:
         self.next_id += 1
@@ -251,6 +280,7 @@ class FaceTracker:
         for live in self.active + self.dormant:
             self._end(live)
         self.active, self.dormant = [], []
+        self._worker.shutdown(wait=True)
         tracks = sorted(self.finished, key=lambda t: t.id)
         for t in tracks:
             t.coefficients = self.estimator.refine_track(t.coefficients, t.landmarks)
