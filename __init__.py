@@ -5,6 +5,14 @@ layer in ``operators/`` and ``panels/``. Importing this package does not import 
 """
 
 
+def __getattr__(name):
+    """``mimic.api``: the Python API (operators/api.py), loaded on first use."""
+    if name == "api":
+        from .operators import api
+        return api
+    raise AttributeError(name)
+
+
 def register():
     from . import operators, panels
     operators.register()

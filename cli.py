@@ -1,7 +1,8 @@
 """Mimic's command line: ``python cli.py COMMAND ...`` or ``blender -b --python cli.py -- COMMAND ...``.
 
 Commands:
-  track   VIDEO_OR_IMAGE_DIR --out TRACKS.json [--csv OUT.csv] [--face ID] [--estimator NAME] [--fps N]
+  track     VIDEO_OR_IMAGE_DIR --out TRACKS.json [--csv OUT.csv] [--face ID] [--estimator NAME] [--fps N]
+  retarget  --blend IN.blend (--video V | --tracks T) --target OBJ ... --out OUT.blend [--report R.json]
   bench   per-stage timings and end-to-end frames/s on the shared clips (writes docs/benchmarks.md)
 
 Exit codes: 0 success (a clip with no face is a success with a warning), 2 bad input or
@@ -58,6 +59,31 @@ def build_parser() -> argparse.ArgumentParser:
                    help="frame rate of an image sequence (default 30) or override a video's")
     t.add_argument("--quiet", action="store_true", help="no progress lines")
 
+    r = sub.add_parser("retarget", help="bake tracked faces onto characters in a .blend file",
+                       description="Track a video (or read tracks / a Live Link Face CSV) and bake the face "
+                                   "onto target objects' shape keys, rig controls and head bone; write OUT.blend.")
+    r.add_argument("--blend", required=True, help="input .blend file holding the target objects")
+    src = r.add_mutually_exclusive_group(required=True)
+    src.add_argument("--video", help="video file, image-sequence folder or image to track")
+    src.add_argument("--tracks", help="TRACKS.json from 'track', or a Live Link Face CSV")
+    r.add_argument("--target", action="append", default=[], metavar="OBJECT",
+                   help="object to animate (repeatable); without --face each is driven by the main (longest) track")
+    r.add_argument("--face", action="append", default=[], metavar="TRACK_ID=OBJECT",
+                   help="drive OBJECT from track TRACK_ID (repeatable: several faces to several characters)")
+    r.add_argument("--estimator", default=None, help="coefficient estimator for --video (default: mediapipe)")
+    r.add_argument("--method", default="arkit", help="retargeting method (default: arkit)")
+    r.add_argument("--mapping", help="mapping preset JSON (default: auto-match channel names)")
+    r.add_argument("--calibrate", default="none", help="neutral calibration: auto, none or a 0-based frame (default: none)")
+    r.add_argument("--filter", default="oneeuro", choices=["oneeuro", "kalman", "none"], help="temporal filter (default: oneeuro)")
+    r.add_argument("--head-bone", default=None, help="armature bone head rotation drives (default: auto-find 'Head')")
+    r.add_argument("--frame-offset", type=float, default=0.0, help="scene frames added to every key (default: 0)")
+    r.add_argument("--reduce", type=float, default=None, metavar="TOLERANCE",
+                   help="keep only the keys needed to stay within TOLERANCE (default: one key per frame)")
+    r.add_argument("--fps", type=float, default=None, help="frame rate of an image sequence or CSV (default 30 / inferred)")
+    r.add_argument("--out", required=True, help="output .blend (written only on success)")
+    r.add_argument("--report", help="REPORT.json: per target the channels and frames keyed, unmatched channels, "
+                                    "frames with no face")
+
     b = sub.add_parser("bench", help="speed benchmark: per-stage ms/frame and end-to-end frames/s",
                        description="Measure pipeline speed on the shared clips and write docs/benchmarks.md.")
     b.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"),
@@ -112,6 +138,85 @@ def cmd_track(mimic, args) -> int:
     return 0
 
 
+def _pairs(args) -> list[tuple[int | None, str]]:
+    from mimic.addon.errors import InputError
+
+    pairs: list[tuple[int | None, str]] = [(None, t) for t in args.target]
+    for item in args.face:
+        face, sep, obj = item.partition("=")
+        if not sep or not face.strip().lstrip("-").isdigit() or not obj:
+            raise InputError(f"--face expects TRACK_ID=OBJECT, got '{item}'")
+        pairs.append((int(face), obj))
+    if not pairs:
+        raise InputError("give at least one --target OBJECT or --face TRACK_ID=OBJECT")
+    return pairs
+
+
+def cmd_retarget(mimic, args) -> int:
+    import json
+
+    from mimic.addon.errors import InputError, NoFaceError
+    from mimic.addon.progress import StderrProgress
+
+    try:
+        import bpy
+    except ImportError:
+        raise InputError("retarget needs Blender: install the bpy module (setup.sh does) or run "
+                         "blender -b --python cli.py -- retarget ...") from None
+    api = mimic.api
+    blend = Path(args.blend)
+    if not blend.is_file():
+        raise InputError(f"blend file not found: {blend}")
+    out = Path(args.out)
+    if out.suffix.lower() != ".blend":
+        raise InputError(f"--out must be a .blend file, got {out}")
+    _check_writable(out)
+    if args.report:
+        _check_writable(Path(args.report))
+    calibrate = args.calibrate
+    if calibrate not in ("auto", "none"):
+        if not calibrate.isdigit():
+            raise InputError(f"--calibrate expects auto, none or a frame number, got '{calibrate}'")
+        calibrate = int(calibrate)
+    if args.method not in api.methods():
+        raise InputError(f"unknown method '{args.method}' (available: {', '.join(api.methods())})")
+    pairs = _pairs(args)
+    if Path(bpy.data.filepath or "").resolve() != blend.resolve():
+        print(f"opening {blend}", file=sys.stderr)
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(blend))
+        except RuntimeError as exc:
+            raise InputError(f"cannot open {blend}: {str(exc).strip().splitlines()[-1]}") from None
+    for _, name in pairs:                         # fail before minutes of tracking
+        api._object(name)
+    if args.video:
+        tracks = api.track(args.video, estimator=args.estimator, fps=args.fps, progress=StderrProgress())
+        if not tracks.tracks:
+            raise NoFaceError(f"no face found in the whole clip {args.video}")
+    else:
+        tracks = api.load_tracks(args.tracks, fps=args.fps)
+        if not tracks.tracks:
+            raise NoFaceError(f"no face in {args.tracks}")
+    reports = []
+    for face, name in pairs:
+        print(f"retargeting track {'main' if face is None else face} -> {name}", file=sys.stderr)
+        rep = api.retarget(tracks, name, mapping=args.mapping, method=args.method, face=face, calibrate=calibrate,
+                           filter=args.filter, head_bone=args.head_bone, frame_offset=args.frame_offset,
+                           reduce=args.reduce)
+        print(f"  {name}: {len(rep['channels_keyed'])} channels, {rep['frames_keyed']} frames, "
+              f"{rep['keys']} keys; unmatched: {len(rep['unmatched_channels'])} channels", file=sys.stderr)
+        reports.append(rep)
+    bpy.ops.wm.save_as_mainfile(filepath=str(out.resolve()), copy=True)
+    print(f"wrote {out}", file=sys.stderr)
+    if args.report:
+        doc = {"schema": "mimic.retarget-report", "version": 1, "source": tracks.source, "source_fps": tracks.fps,
+               "scene_fps": bpy.context.scene.render.fps / bpy.context.scene.render.fps_base,
+               "frame_count": tracks.frame_count, "targets": reports}
+        Path(args.report).write_text(json.dumps(doc, indent=1))
+        print(f"wrote {args.report}", file=sys.stderr)
+    return 0
+
+
 def cmd_bench(mimic, args) -> int:
     from mimic.addon import benchmark
     return benchmark.main(args)
@@ -123,7 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     from mimic.addon.errors import MimicError
 
     try:
-        return {"track": cmd_track, "bench": cmd_bench}[args.command](mimic, args)
+        return {"track": cmd_track, "retarget": cmd_retarget, "bench": cmd_bench}[args.command](mimic, args)
     except MimicError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

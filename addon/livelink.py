@@ -326,3 +326,23 @@ def write_track_csv(path: str | os.PathLike, fps: float, dense: dict) -> None:
               left_eye=np.concatenate([gaze[:, 1], roll], axis=1),
               right_eye=np.concatenate([gaze[:, 0], roll], axis=1),
               present=dense["present"])
+
+
+def take_to_tracks(take: LiveLinkTake, source: str) -> "Tracks":
+    """A Live Link take as a one-track ``Tracks`` (no landmarks: the CSV has none)."""
+    from .tracks import Track, Tracks
+
+    frames = np.flatnonzero(take.present).astype(np.int32)
+    k = len(frames)
+    gaze = np.stack([take.right_eye[frames, :2], take.left_eye[frames, :2]], axis=1)
+    track = Track(0, frames, np.full((k, 4), np.nan, np.float32), np.ones(k, np.float32), np.zeros(k, bool),
+                  np.zeros((k, 0, 3), np.float32), take.head[frames].astype(np.float32),
+                  np.full((k, 3), np.nan, np.float32), gaze.astype(np.float32),
+                  take.coefficients[frames].astype(np.float32))
+    return Tracks(str(source), "livelink", float(take.fps), 0, 0, take.frame_count, take.frame_count,
+                  take.times, [], 0, "livelink", [track] if k else [])
+
+
+def read_tracks(path: str | os.PathLike, fps: float | None = None) -> "Tracks":
+    """Read a Live Link Face CSV as ``Tracks`` (see ``take_to_tracks``)."""
+    return take_to_tracks(read_csv(path, fps=fps), str(path))

@@ -1,0 +1,64 @@
+"""Character descriptions: the plain data the core needs about a retargeting target (no bpy).
+
+The Blender layer builds a ``Character`` from Blender objects (shape keys of meshes, pose-bone
+channels and custom properties of armatures or objects); mapping, calibration and the
+retargeters work on it, and the Blender layer writes the results back by ``Control.key``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+SHAPE_KEY = "shape_key"   # a mesh shape key's value: name = key block name
+BONE = "bone"             # a pose-bone transform channel: name = bone, channel = e.g. "rotation_euler[2]"
+PROPERTY = "property"     # a custom property: name = property name, bone = owning pose bone or "" (object)
+
+
+@dataclass(frozen=True)
+class Control:
+    """One animatable value of a character."""
+    kind: str                  # SHAPE_KEY | BONE | PROPERTY
+    object: str                # Blender object name
+    name: str                  # shape key / bone / custom property name
+    channel: str = ""          # BONE: "location[0]", "rotation_euler[2]", "rotation_quaternion[1]", ...
+    bone: str = ""             # PROPERTY on a pose bone: that bone's name
+    minimum: float = 0.0       # slider range (shape keys: slider_min/max; properties: soft min/max)
+    maximum: float = 1.0
+
+    @property
+    def key(self) -> str:
+        """Unique, human-readable id, e.g. ``ict_head:jawOpen`` or ``Rig:pose.bones["Head"].rotation_euler[0]``."""
+        if self.kind == SHAPE_KEY:
+            return f"{self.object}:{self.name}"
+        if self.kind == BONE:
+            return f'{self.object}:pose.bones["{self.name}"].{self.channel}'
+        owner = f'pose.bones["{self.bone}"]' if self.bone else ""
+        return f'{self.object}:{owner}["{self.name}"]'
+
+    @property
+    def label(self) -> str:
+        """The name matched against source channels (shape key, property or bone name)."""
+        return self.name
+
+
+@dataclass
+class Character:
+    """Everything the core may know about one retargeting target."""
+    name: str
+    controls: list[Control] = field(default_factory=list)
+    head_bone: str = ""          # armature bone (or "" for none) that head rotation drives
+    head_object: str = ""        # or an object whose rotation head pose drives
+    eye_bones: tuple[str, str] = ("", "")   # (subject's right eye, left eye) bones for gaze
+    bones: tuple[str, ...] = ()  # all pose bones of the armature, if any
+    # rest orientation (3x3, armature space) and rotation mode of the bones pose drives, by bone name;
+    # head/eye rotations are composed in character space and converted to each bone's own axes
+    bone_rest: dict = field(default_factory=dict)
+    rotation_modes: dict = field(default_factory=dict)   # bone or object name -> 'QUATERNION' | 'XYZ' | ...
+
+    def find(self, key: str) -> Control | None:
+        for c in self.controls:
+            if c.key == key:
+                return c
+        return None
+
+    def shape_keys(self) -> list[Control]:
+        return [c for c in self.controls if c.kind == SHAPE_KEY]

@@ -1,0 +1,89 @@
+"""Mimic's Python API for pipeline scripts (used by the operators and the CLI too).
+
+    import mimic                      # or bl_ext.<repo>.mimic inside Blender
+    tracks = mimic.api.track("take.mp4")
+    report = mimic.api.retarget(tracks, "ict_head", calibrate="auto")
+
+``track`` and ``load_tracks`` are bpy-free; ``retarget`` reads and writes the current Blender file.
+Errors are ``mimic.addon.errors.MimicError`` subclasses with messages written for users.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Callable, Iterable
+
+from ..addon import livelink
+from ..addon import tracks as tracks_mod
+from ..addon.errors import InputError
+from ..addon.mapping import Mapping, load_preset
+from ..addon.pipeline import track_video
+from ..addon.retarget import RetargetOptions, methods, retarget as core_retarget
+from ..addon.tracks import Tracks
+
+__all__ = ["track", "load_tracks", "retarget", "retarget_many", "methods"]
+
+
+def track(path: str | os.PathLike, *, estimator: str | None = None, fps: float | None = None,
+          progress: Callable | None = None) -> Tracks:
+    """Track every face in a video, an image-sequence folder or an image (see ``addon.track_video``)."""
+    return track_video(path, estimator=estimator, fps=fps, progress=progress)
+
+
+def load_tracks(path: str | os.PathLike, fps: float | None = None) -> Tracks:
+    """Read a TRACKS.json written by ``cli.py track`` or a Live Link Face CSV."""
+    p = Path(path)
+    if p.suffix.lower() == ".csv":
+        return livelink.read_tracks(p, fps=fps)
+    return tracks_mod.load(p)
+
+
+def _object(target):
+    from .scene_data import get_object
+    return get_object(target) if isinstance(target, str) else target
+
+
+def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | None = None, method: str = "arkit",
+             face: int | None = None, calibrate: str | int = "none", filter: str = "oneeuro",
+             head_bone: str | None = None, frame_offset: float = 0.0, reduce: float | None = None,
+             expressiveness: dict | None = None, clip_name: str | None = None, scene=None,
+             cancel: Callable[[], bool] | None = None) -> dict:
+    """Bake one track onto one target object (a mesh with shape keys or an armature).
+
+    ``mapping``: a ``Mapping``, a preset JSON path, or None to auto-match by name. ``face``: the
+    track id (default: the longest track). ``calibrate``: "none", "auto" or a 0-based frame.
+    ``filter``: "oneeuro", "kalman" or "none". Keys go into a new Action named after the clip,
+    at the scene's frame rate starting at the scene's start frame plus ``frame_offset``.
+    Returns the report (channels keyed, frames keyed, unmatched channels, frames with no face).
+    """
+    import bpy
+    from .bake import bake
+    from .scene_data import describe, scene_fps
+
+    scene = scene or bpy.context.scene
+    obj = _object(target)
+    character = describe(obj, head_bone=head_bone)
+    if mapping is not None and not isinstance(mapping, Mapping):
+        mapping = load_preset(mapping, character)
+    options = RetargetOptions(method=method, calibrate=calibrate, filter=filter,
+                              expressiveness=dict(expressiveness or {}), frame_offset=frame_offset,
+                              start_frame=scene.frame_start)
+    curves = core_retarget(tracks, character, track_id=face, mapping=mapping, options=options,
+                           scene_fps=scene_fps(scene))
+    clip = clip_name or Path(tracks.source).stem or "mimic"
+    record = bake(curves, clip, reduce=reduce, cancel=cancel)
+    report = dict(curves.report)
+    report["actions"] = [a.name for a in record.actions]
+    report["keys"] = record.keys
+    report["cancelled"] = record.cancelled
+    return report
+
+
+def retarget_many(tracks: Tracks, pairs: Iterable[tuple[int | None, object]], **options) -> list[dict]:
+    """Several (track id, target) pairs from one clip: e.g. several faces onto several characters."""
+    reports = []
+    for face, target in pairs:
+        reports.append(retarget(tracks, target, face=face, **options))
+    if not reports:
+        raise InputError("no targets given")
+    return reports

@@ -1,0 +1,151 @@
+"""Baking ``TargetCurves`` into Blender: keyframes in a new Action per animated datablock.
+
+Bulk writes only (``keyframe_points.add`` + ``foreach_set``). Each datablock that gets keys (an
+object for bone channels and custom properties, a mesh's shape-key datablock for shape keys)
+gets a new Action named after the clip; an action it had before is kept (fake user) and left
+untouched. Baking is a generator of progress steps so the modal operator can show progress and
+cancel between steps; ``BakeRecord.revert`` removes everything a bake created and restores the
+previous assignments (used on cancel and on errors, so a failed bake leaves the scene as it was).
+"""
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass, field
+
+import bpy
+import numpy as np
+
+from ..addon.character import BONE, PROPERTY, SHAPE_KEY, Control
+from ..addon.keyreduce import reduce_keys
+from ..addon.retarget import TargetCurves
+
+_CHANNEL = re.compile(r"^(\w+)\[(\d+)\]$")
+LINEAR = 1  # enum value of 'LINEAR' in FCurve keyframe interpolation
+
+
+def fcurve_address(control: Control) -> tuple[bpy.types.ID, str, int, str]:
+    """(datablock, data path, array index, group name) of a control's F-Curve."""
+    obj = bpy.data.objects[control.object]
+    if control.kind == SHAPE_KEY:
+        return obj.data.shape_keys, f'key_blocks["{control.name}"].value', 0, "Shape Keys"
+    if control.kind == BONE:
+        m = _CHANNEL.match(control.channel)
+        return obj, f'pose.bones["{control.name}"].{m.group(1)}', int(m.group(2)), control.name
+    if control.bone:
+        return obj, f'pose.bones["{control.bone}"]["{control.name}"]', 0, control.bone
+    return obj, f'["{control.name}"]', 0, "Properties"
+
+
+@dataclass
+class BakeRecord:
+    """What a bake changed: created actions and the action / slot each datablock had before."""
+    actions: list = field(default_factory=list)
+    previous: list = field(default_factory=list)    # (datablock, previous action or None, previous slot handle)
+    keys: int = 0
+    cancelled: bool = False
+
+    def revert(self) -> None:
+        for owner, action, slot_handle in reversed(self.previous):
+            ad = owner.animation_data
+            if ad is None:
+                continue
+            ad.action = action
+            if action is not None and slot_handle is not None and hasattr(ad, "action_slot"):
+                for slot in action.slots:
+                    if slot.handle == slot_handle:
+                        ad.action_slot = slot
+            if action is None and not owner.animation_data.drivers and not owner.animation_data.nla_tracks:
+                owner.animation_data_clear()
+        for action in self.actions:
+            if action.name in bpy.data.actions:
+                bpy.data.actions.remove(action)
+        self.actions.clear()
+        self.previous.clear()
+
+
+class _ActionTarget:
+    """One new action bound to one datablock; F-Curves created through slots (4.4+) or legacy API."""
+
+    def __init__(self, owner: bpy.types.ID, name: str, record: BakeRecord):
+        ad = owner.animation_data or owner.animation_data_create()
+        prev_action = ad.action
+        prev_slot = ad.action_slot.handle if getattr(ad, "action_slot", None) is not None else None
+        record.previous.append((owner, prev_action, prev_slot))
+        if prev_action is not None:
+            prev_action.use_fake_user = True     # keep the earlier animation, untouched
+        self.action = bpy.data.actions.new(name)
+        record.actions.append(self.action)
+        self.channelbag = None
+        if hasattr(self.action, "slots"):       # Blender 4.4+: slotted actions
+            slot = self.action.slots.new(id_type=owner.id_type, name=owner.name)
+            strip = self.action.layers.new("Mimic").strips.new(type="KEYFRAME")
+            self.channelbag = strip.channelbag(slot, ensure=True)
+            ad.action = self.action
+            ad.action_slot = slot
+        else:
+            ad.action = self.action
+        self.groups: dict[str, object] = {}
+
+    def fcurve(self, path: str, index: int, group: str):
+        curves = self.channelbag.fcurves if self.channelbag is not None else self.action.fcurves
+        groups = self.channelbag.groups if self.channelbag is not None else self.action.groups
+        if group not in self.groups:
+            self.groups[group] = groups.get(group) or groups.new(group)
+        fc = curves.new(path, index=index)
+        fc.group = self.groups[group]
+        return fc
+
+
+def write_keys(fc, frames: np.ndarray, values: np.ndarray) -> int:
+    n = len(frames)
+    if n == 0:
+        return 0
+    co = np.empty(2 * n, np.float32)
+    co[0::2], co[1::2] = frames, values
+    fc.keyframe_points.add(n)
+    fc.keyframe_points.foreach_set("co", co)
+    fc.keyframe_points.foreach_set("interpolation", np.full(n, LINEAR, np.int32))
+    fc.update()
+    return n
+
+
+def bake_steps(curves: TargetCurves, clip: str, record: BakeRecord, reduce: float | None = None):
+    """Generator: bake one character's curves, yielding (done, total) after each F-Curve.
+
+    Keys are written at the scene frames in ``curves.frames``; NaN values get no key. ``reduce``
+    keeps only the keys needed to stay within that tolerance (linear interpolation between them).
+    """
+    targets: dict[int, _ActionTarget] = {}
+    total = len(curves.controls)
+    for j, control in enumerate(curves.controls):
+        owner, path, index, group = fcurve_address(control)
+        if owner is None:
+            continue
+        target = targets.get(id(owner))
+        if target is None:
+            suffix = "shapes" if control.kind == SHAPE_KEY else "rig"
+            target = targets[id(owner)] = _ActionTarget(owner, f"{clip}_{control.object}_{suffix}", record)
+        col = curves.values[:, j]
+        ok = np.isfinite(col)
+        frames, vals = curves.frames[ok].astype(np.float64), col[ok].astype(np.float64)
+        if reduce is not None and reduce >= 0 and len(frames) > 2:
+            keep = reduce_keys(frames, vals, reduce)
+            frames, vals = frames[keep], vals[keep]
+        record.keys += write_keys(target.fcurve(path, index, group), frames, vals)
+        yield j + 1, total
+
+
+def bake(curves: TargetCurves, clip: str, reduce: float | None = None, record: BakeRecord | None = None,
+         cancel=None) -> BakeRecord:
+    """Bake at once (CLI / API). ``cancel()`` returning True between F-Curves reverts and stops."""
+    record = record if record is not None else BakeRecord()
+    try:
+        for _ in bake_steps(curves, clip, record, reduce):
+            if cancel is not None and cancel():
+                record.revert()
+                record.cancelled = True
+                break
+    except Exception:
+        record.revert()
+        raise
+    return record
