@@ -16,7 +16,6 @@ import time
 from pathlib import Path
 
 import cv2
-import numpy as np
 
 from . import pose, roi as roi_mod, runtime
 from .detection import FULL_RANGE, SHORT_RANGE, FaceDetector

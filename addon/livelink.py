@@ -29,12 +29,15 @@ import re
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
-from typing import Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
 from .arkit import ARKIT_52, LIVE_LINK_52, LIVE_LINK_POSE
 from .errors import InputError, OutputError
+
+if TYPE_CHECKING:
+    from .tracks import Tracks
 
 __all__ = [
     "BLENDSHAPE_COUNT", "HEADER", "LiveLinkTake", "write_csv", "read_csv",

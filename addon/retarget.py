@@ -16,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from . import calibration, filters, naming, posemath
-from .arkit import ARKIT_52, INDEX
+from .arkit import ARKIT_52
 from .character import BONE, Character, Control
 from .errors import InputError, NoFaceError
 from .mapping import Mapping

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..addon.character import BONE, PROPERTY, SHAPE_KEY, Control
+from ..addon.character import BONE, SHAPE_KEY, Control
 from ..addon.keyreduce import reduce_keys
 from ..addon.retarget import TargetCurves
 

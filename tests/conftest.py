@@ -5,28 +5,17 @@ Tests that need ../shared skip with a clear reason when it is absent, but fail w
 """
 from __future__ import annotations
 
-import os
 import sys
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-SHARED = ROOT.parent / "shared" / "data"
+from support import ROOT, SHARED, need
+
 sys.path.insert(0, str(ROOT))
 import _package  # noqa: E402
 
 _package.ensure()
-
-
-def need(path: Path, what: str) -> Path:
-    """Return ``path`` if it exists; otherwise skip (or fail under CI=true) naming what is missing."""
-    if path.exists():
-        return path
-    message = f"{path} not found: {what}"
-    if os.environ.get("CI") == "true":
-        pytest.fail(message + " (required when CI=true)")
-    pytest.skip(message)
 
 
 @pytest.fixture(scope="session")

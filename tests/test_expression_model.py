@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from support import SHARED, need
 
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
@@ -38,25 +38,12 @@ VIDEOS = (("obama.mp4", 5), ("short_hamilton_clip.mp4", 15))  # (file, use every
 JITTER = ((0.0, 0.0, 1.0), (0.06, -0.04, 1.0), (-0.05, 0.05, 0.92), (0.0, 0.03, 1.1))
 
 
-def _missing(what: str) -> None:
-    """Skip locally, fail under CI: the data these tests need must be there in CI."""
-    msg = f"{what} missing"
-    if os.environ.get("CI") == "true":
-        pytest.fail(f"{msg} (CI=true: required)")
-    pytest.skip(msg)
-
-
 def _shared_data() -> Path:
-    path = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-    if not (path / "media").is_dir():
-        _missing(f"shared test data ({path / 'media'})")
-    return path
+    return need(SHARED / "media", "shared test data").parent
 
 
 def _need(path: Path) -> Path:
-    if not path.is_file():
-        _missing(f"{path.relative_to(ROOT)} (run python training/fetch_sources.py)")
-    return path
+    return need(path, "run python training/fetch_sources.py")
 
 
 @pytest.fixture(scope="module")

@@ -2,29 +2,13 @@
 from __future__ import annotations
 
 import csv
-import importlib
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
+from mimic.addon import arkit, errors, livelink
 
-
-def _import(name: str):
-    """Import ``addon.<name>`` as the installed package (mimic.addon) or from the checkout."""
-    try:
-        return importlib.import_module(f"mimic.addon.{name}")
-    except ImportError:
-        if str(REPO) not in sys.path:
-            sys.path.insert(0, str(REPO))
-        return importlib.import_module(f"addon.{name}")
-
-
-livelink = _import("livelink")
-arkit = _import("arkit")
-errors = _import("errors")
 InputError = errors.InputError
 OutputError = errors.OutputError
 

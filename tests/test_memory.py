@@ -6,7 +6,6 @@ import sys
 from pathlib import Path
 
 import cv2
-import pytest
 
 from mimic.addon.video import open_source, write_video
 

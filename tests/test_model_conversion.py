@@ -11,7 +11,6 @@ produces now.
 from __future__ import annotations
 
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -33,13 +32,7 @@ VIDEO_FRAMES = ("obama.mp4", (0, 20, 40))
 
 
 # ---------------------------------------------------------------------- fixtures
-def _need(path: Path, what: str) -> Path:
-    if path.exists():
-        return path
-    message = f"{path} not found: {what}"
-    if os.environ.get("CI") == "true":
-        pytest.fail(message + " (required when CI=true)")
-    pytest.skip(message)
+from support import need as _need  # noqa: E402
 
 
 class Pair:

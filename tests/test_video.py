@@ -2,9 +2,6 @@
 from __future__ import annotations
 
 import gc
-import importlib
-import os
-import sys
 import threading
 import time
 import tracemalloc
@@ -14,35 +11,17 @@ import cv2
 import numpy as np
 import pytest
 
-REPO = Path(__file__).resolve().parents[1]
-MEDIA = REPO.parent / "shared" / "data" / "media"
+from support import MEDIA, need
 
+from mimic.addon import errors, video
 
-def _import(name: str):
-    """Import ``addon.<name>`` as the installed package (mimic.addon) or from the checkout."""
-    try:
-        return importlib.import_module(f"mimic.addon.{name}")
-    except ImportError:
-        if str(REPO) not in sys.path:
-            sys.path.insert(0, str(REPO))
-        return importlib.import_module(f"addon.{name}")
-
-
-video = _import("video")
-errors = _import("errors")
 InputError = errors.InputError
 OutputError = errors.OutputError
 
 
 def media(name: str) -> Path:
     """Path of a shared test clip; skip when the shared media is absent (fail on CI)."""
-    path = MEDIA / name
-    if not path.is_file():
-        reason = f"shared test media {path} is not available"
-        if os.environ.get("CI") == "true":
-            pytest.fail(reason + " (required when CI=true)")
-        pytest.skip(reason)
-    return path
+    return need(MEDIA / name, "shared test media")
 
 
 def prefetch_threads() -> list[threading.Thread]:
