@@ -4,6 +4,7 @@ Commands:
   track     VIDEO_OR_IMAGE_DIR --out TRACKS.json [--csv OUT.csv] [--face ID] [--estimator NAME] [--fps N]
   retarget  --blend IN.blend (--video V | --tracks T) --target OBJ ... --out OUT.blend [--report R.json]
   bench   per-stage timings and end-to-end frames/s on the shared clips (writes docs/benchmarks.md)
+  build   [--out dist/] [--no-split]  the installable extension zips, one per platform (after setup.sh)
 
 Exit codes: 0 success (a clip with no face is a success with a warning), 2 bad input or
 unwritable output (the last stderr line names the problem), 1 a bug. Progress goes to stderr.
@@ -90,6 +91,14 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder with obama.mp4 (default ../shared/data/media)")
     b.add_argument("--frames", type=int, default=600, help="length of the looped benchmark clip (default 600)")
     b.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
+
+    x = sub.add_parser("build", help="build the installable extension zips (dist/mimic-<version>-<platform>.zip)",
+                       description="Validate blender_manifest.toml and build one extension zip per platform with "
+                                   "Blender's own extension tool (needs the models and wheels setup.sh fetches).")
+    x.add_argument("--out", default=str(HERE / "dist"), help="output folder (default dist/)")
+    x.add_argument("--source-dir", default=str(HERE), help="extension source folder (default: this repository)")
+    x.add_argument("--no-split", action="store_true",
+                   help="one mimic-<version>.zip with every platform's wheels instead of one zip per platform")
     return p
 
 
@@ -188,7 +197,7 @@ def cmd_retarget(mimic, args) -> int:
         except RuntimeError as exc:
             raise InputError(f"cannot open {blend}: {str(exc).strip().splitlines()[-1]}") from None
     for _, name in pairs:                         # fail before minutes of tracking
-        api._object(name)
+        api.prepare(name, args.mapping, args.head_bone)
     if args.video:
         tracks = api.track(args.video, estimator=args.estimator, fps=args.fps, progress=StderrProgress())
         if not tracks.tracks:
@@ -219,7 +228,19 @@ def cmd_retarget(mimic, args) -> int:
 
 def cmd_bench(mimic, args) -> int:
     from mimic.addon import benchmark
-    return benchmark.main(args)
+    try:
+        from mimic.operators import bench as bake_bench
+    except ImportError:        # no bpy: tracking figures only
+        print("warning: bpy not importable; skipping the bake benchmark", file=sys.stderr)
+        return benchmark.main(args)
+    return benchmark.main(args, (bake_bench.bake_benchmark, bake_bench.report))
+
+
+def cmd_build(mimic, args) -> int:
+    from mimic.addon import packaging
+    packaging.build(Path(args.out), source=Path(args.source_dir).resolve(), split=not args.no_split,
+                    log=lambda m: print(m, file=sys.stderr))
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -228,7 +249,7 @@ def main(argv: list[str] | None = None) -> int:
     from mimic.addon.errors import MimicError
 
     try:
-        return {"track": cmd_track, "retarget": cmd_retarget, "bench": cmd_bench}[args.command](mimic, args)
+        return {"track": cmd_track, "retarget": cmd_retarget, "bench": cmd_bench, "build": cmd_build}[args.command](mimic, args)
     except MimicError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

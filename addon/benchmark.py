@@ -162,10 +162,16 @@ def write_section(path: Path, section: str, tag: str = "speed") -> None:
     path.write_text(text if text.endswith("\n") else text + "\n")
 
 
-def main(args) -> int:
+def main(args, bake_bench=None) -> int:
+    """Tracking speed, then (when ``bake_bench`` — the bpy layer's benchmark — is given) bake speed."""
     r = run(Path(args.media), args.frames)
     section = report(r)
     print(section)
     write_section(Path(args.write), section)
+    if bake_bench is not None:
+        run_bake, report_bake = bake_bench
+        section = report_bake(run_bake())
+        print(section)
+        write_section(Path(args.write), section, tag="bake")
     print(f"wrote {args.write}", file=sys.stderr)
     return 0

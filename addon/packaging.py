@@ -29,8 +29,10 @@ ROOT = Path(__file__).resolve().parent.parent
 MANIFEST = "blender_manifest.toml"
 SETUP_HINT = "run setup.sh first"
 # Never inside a zip (dev-only); checked after every build.
-FORBIDDEN_PREFIXES = ("training/", "tests/", "docs/", ".venv", ".cache/", ".ci/", "dist/", "out/", "wheels/",
+FORBIDDEN_PREFIXES = ("training/", "tests/", "docs/", ".venv", ".cache/", ".ci/", "dist/", "out/", "shared/",
                       "setup.sh", "requirements.txt", "pytest.ini", ".git")
+# Each platform's zip bundles exactly one of each (numpy is Blender's own and never bundled).
+BUNDLED = ("onnxruntime", "opencv_contrib_python_headless")
 
 
 class BuildError(MimicError):
@@ -80,8 +82,8 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def check_inputs(source: Path = ROOT, platforms: list[str] | None = None) -> dict:
-    """Raise ``BuildError`` unless the models and the (selected platforms') wheels are in place."""
+def check_inputs(source: Path = ROOT) -> dict:
+    """Raise ``BuildError`` unless the built models and every wheel the manifest names are in place."""
     manifest = read_manifest(source)
     models = source / "models"
     model_manifest = models / "manifest.json"
@@ -94,37 +96,11 @@ def check_inputs(source: Path = ROOT, platforms: list[str] | None = None) -> dic
             raise BuildError(f"model {name} is missing ({path}): {SETUP_HINT}")
         if info.get("sha256") and _sha256(path) != info["sha256"]:
             raise BuildError(f"model {name} does not match models/manifest.json ({path}): {SETUP_HINT}")
-    missing = [w for w in wheels_for(manifest, platforms) if not (source / w).is_file()]
+    missing = [w for w in manifest.get("wheels", []) if not (source / w).is_file()]
     if missing:
-        raise BuildError(f"{len(missing)} bundled wheel(s) missing, e.g. {missing[0]}: {SETUP_HINT} "
-                         "(training/fetch_wheels.py fetches them)")
+        raise BuildError(f"{len(missing)} bundled wheel(s) missing, e.g. {missing[0]} "
+                         f"(training/fetch_wheels.py fetches them): {SETUP_HINT}")
     return manifest
-
-
-def wheels_for(manifest: dict, platforms: list[str] | None) -> list[str]:
-    """The manifest's wheels that the given Blender platforms (e.g. ``linux-x64``) use; all when None."""
-    wheels = list(manifest.get("wheels", []))
-    if not platforms:
-        return wheels
-    return [w for w in wheels if set(wheel_platforms(w)) & set(platforms)]
-
-
-def wheel_platforms(wheel: str) -> list[str]:
-    """Blender platforms of a wheel file name (the same mapping as blender_ext.py)."""
-    tags = Path(wheel).name[:-len(".whl")].split("-")[-1].split(".")
-    out = []
-    for tag in tags:
-        if tag == "any":
-            return ["any"]
-        head, _, tail = tag.partition("_")
-        system = ("macos" if head.startswith("macosx") else "linux" if "linux" in head
-                  else "windows" if head.startswith("win") else head)
-        machine = {"x86_64": "x64", "amd64": "x64", "aarch64": "arm64", "arm64": "arm64",
-                   "universal2": "universal2"}.get(tail.rpartition("_")[2] if "_" in tail else tail, tail)
-        if tag.endswith("x86_64"):
-            machine = "x64"
-        out += [f"{system}-x64", f"{system}-arm64"] if machine == "universal2" else [f"{system}-{machine}"]
-    return sorted(set(out))
 
 
 def _run_tool(tool: Path, *args: str) -> subprocess.CompletedProcess:
@@ -137,8 +113,8 @@ def _tool_error(proc: subprocess.CompletedProcess, what: str) -> BuildError:
     return BuildError(f"{what} failed: {detail}")
 
 
-def check_zip(path: Path) -> int:
-    """Raise ``BuildError`` unless the zip holds the package, the models and no dev-only files."""
+def check_zip(path: Path, split: bool = True) -> int:
+    """Raise ``BuildError`` unless the zip holds the package, the models, its wheels and no dev-only files."""
     with zipfile.ZipFile(path) as zf:
         names = zf.namelist()
     for required in ("blender_manifest.toml", "__init__.py", "addon/__init__.py", "models/manifest.json",
@@ -148,33 +124,37 @@ def check_zip(path: Path) -> int:
     bad = [n for n in names if n.startswith(FORBIDDEN_PREFIXES) or "__pycache__/" in n or n.endswith(".pyc")]
     if bad:
         raise BuildError(f"{path.name} holds dev-only files, e.g. {bad[0]}")
+    wheels = [Path(n).name for n in names if n.endswith(".whl")]
+    for dist in BUNDLED:
+        count = sum(w.startswith(dist + "-") for w in wheels)
+        if count < 1 or (split and count != 1):
+            raise BuildError(f"{path.name} holds {count} {dist} wheel(s)")
+    if any(w.startswith("numpy-") for w in wheels):
+        raise BuildError(f"{path.name} bundles numpy; Blender's own must be used")
     return len(names)
 
 
-def build(out_dir: Path, *, source: Path = ROOT, platforms: list[str] | None = None, split: bool = True,
-          log=None) -> list[BuiltZip]:
+def build(out_dir: Path, *, source: Path = ROOT, split: bool = True, log=None) -> list[BuiltZip]:
     """Validate the manifest, build one zip per platform (``mimic-<version>-<platform>.zip``), check each.
 
-    ``platforms`` restricts which zips are kept (all are built by Blender's tool in one pass; it is
-    fast, the wheels are stored uncompressed). ``split=False`` builds one zip with every wheel.
+    ``split=False`` builds one ``mimic-<version>.zip`` holding every platform's wheels.
     """
     def say(msg: str) -> None:
         if log:
             log(msg)
 
     t0 = time.perf_counter()
-    manifest = check_inputs(source, platforms)
-    known = list(manifest.get("platforms", []))
-    unknown = [p for p in platforms or [] if p not in known]
-    if unknown:
-        raise BuildError(f"unknown platform(s) {unknown}; the manifest lists {known}")
+    manifest = check_inputs(source)
     tool = find_blender_ext()
     proc = _run_tool(tool, "validate", str(source))
     if proc.returncode != 0:
         raise _tool_error(proc, "blender_ext.py validate")
-    say(f"validated {MANIFEST} with {tool}")
+    say(f"validated {source / MANIFEST} with {tool}")
     out_dir = Path(out_dir).resolve()
-    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)  # blender_ext.py does not create it
+    except OSError as exc:
+        raise BuildError(f"cannot create {out_dir}: {exc.strerror or exc}") from None
     args = ["build", "--source-dir", str(source), "--output-dir", str(out_dir)]
     if split:
         args.append("--split-platforms")
@@ -182,20 +162,17 @@ def build(out_dir: Path, *, source: Path = ROOT, platforms: list[str] | None = N
     if proc.returncode != 0:
         raise _tool_error(proc, "blender_ext.py build")
     stem = f"{manifest['id']}-{manifest['version']}"
-    wanted = (platforms or known) if split else [""]
     built = []
-    for platform in wanted:
+    for platform in (manifest.get("platforms", []) if split else [""]):
+        # blender_ext.py names split zips with the platform's "-" turned into "_" (linux-x64 -> linux_x64)
         path = out_dir / (f"{stem}-{platform.replace('-', '_')}.zip" if platform else f"{stem}.zip")
         if not path.exists():
             raise BuildError(f"blender_ext.py build did not write {path}")
         proc = _run_tool(tool, "validate", str(path))
         if proc.returncode != 0:
             raise _tool_error(proc, f"blender_ext.py validate {path.name}")
-        files = check_zip(path)
+        files = check_zip(path, split)
         built.append(BuiltZip(path, platform or "all", path.stat().st_size, files))
         say(f"built {path} ({path.stat().st_size / 1e6:.1f} MB, {files} files, validated)")
-    if split and platforms:
-        for platform in set(known) - set(platforms):
-            (out_dir / f"{stem}-{platform.replace('-', '_')}.zip").unlink(missing_ok=True)
     say(f"build done in {time.perf_counter() - t0:.1f} s")
     return built

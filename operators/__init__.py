@@ -1,19 +1,35 @@
 """Blender operators: the thin layer translating between Blender data and the bpy-free core.
 
-The retargeting operators (import Live Link CSV, track, calibrate, bake) arrive with the
-Blender-extension issue; until then the extension registers no classes.
+``api`` (the Python API), ``scene_data`` and ``bake`` serve scripts and the CLI too; the UI's
+operators live in ``*_ops.py`` and its settings in ``properties.py``. Submodules are imported
+on ``register()`` only, so ``mimic.api`` does not load the UI.
 """
+import importlib
 
+# registration order: property groups first (the settings need the row and target groups)
+MODULES = ("properties", "track_ops", "io_ops", "target_ops", "mapping_ops", "calibrate_ops",
+           "bake_ops", "preview_ops")
 CLASSES: tuple = ()
+_unregister_classes = None
+
+
+def _modules():
+    return [importlib.import_module(f".{name}", __package__) for name in MODULES]
 
 
 def register():
     import bpy
-    for cls in CLASSES:
-        bpy.utils.register_class(cls)
+    global CLASSES, _unregister_classes
+    modules = _modules()
+    CLASSES = tuple(cls for m in modules for cls in m.CLASSES)
+    register_classes, _unregister_classes = bpy.utils.register_classes_factory(CLASSES)
+    register_classes()
+    modules[0].attach()
 
 
 def unregister():
-    import bpy
-    for cls in reversed(CLASSES):
-        bpy.utils.unregister_class(cls)
+    from . import properties, track_ops
+    track_ops.cancel_running()
+    properties.detach()
+    if _unregister_classes is not None:
+        _unregister_classes()

@@ -21,7 +21,7 @@ from ..addon.pipeline import track_video
 from ..addon.retarget import RetargetOptions, methods, retarget as core_retarget
 from ..addon.tracks import Tracks
 
-__all__ = ["track", "load_tracks", "retarget", "retarget_many", "methods"]
+__all__ = ["track", "load_tracks", "prepare", "retarget", "retarget_many", "methods"]
 
 
 def track(path: str | os.PathLike, *, estimator: str | None = None, fps: float | None = None,
@@ -43,6 +43,22 @@ def _object(target):
     return get_object(target) if isinstance(target, str) else target
 
 
+def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bone: str | None = None):
+    """Describe ``target`` and resolve its mapping (a preset path, a Mapping, or auto-match by name).
+
+    Raises ``InputError`` when the object is missing or nothing on it can be mapped, so callers can
+    fail before tracking a long clip. Returns (object, Character, Mapping).
+    """
+    from ..addon.retarget import create_mapping
+    from .scene_data import describe
+
+    obj = _object(target)
+    character = describe(obj, head_bone=head_bone)
+    if mapping is not None and not isinstance(mapping, Mapping):
+        mapping = load_preset(mapping, character)
+    return obj, character, create_mapping(character, mapping)
+
+
 def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | None = None, method: str = "arkit",
              face: int | None = None, calibrate: str | int = "none", filter: str = "oneeuro",
              head_bone: str | None = None, frame_offset: float = 0.0, reduce: float | None = None,
@@ -58,13 +74,10 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
     """
     import bpy
     from .bake import bake
-    from .scene_data import describe, scene_fps
+    from .scene_data import scene_fps
 
     scene = scene or bpy.context.scene
-    obj = _object(target)
-    character = describe(obj, head_bone=head_bone)
-    if mapping is not None and not isinstance(mapping, Mapping):
-        mapping = load_preset(mapping, character)
+    obj, character, mapping = prepare(target, mapping, head_bone)
     options = RetargetOptions(method=method, calibrate=calibrate, filter=filter,
                               expressiveness=dict(expressiveness or {}), frame_offset=frame_offset,
                               start_frame=scene.frame_start)

@@ -1,0 +1,232 @@
+"""``mimic.bake``: retarget the current tracks onto every enabled target and key the result.
+
+``BakeJob`` does the work in two phases: ``from_scene`` retargets every target first (mapping
+from the target's rows, or auto-matched when it has none; options from the sidebar), so a bad
+setting fails before any key is written; then ``step()`` advances ``operators.bake.bake_steps``
+a few F-Curves at a time. ``cancel()`` (Esc) and any error revert through ``BakeRecord.revert``:
+no action and no key stay behind. ``execute`` bakes at once (scripts, tests, redo); ``invoke``
+runs the job modally with a progress bar. ``bl_options`` has UNDO, so one Ctrl+Z removes a bake.
+"""
+from __future__ import annotations
+
+import math
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from bpy.props import IntProperty
+from bpy.types import Operator
+
+from ..addon import cliprange
+from ..addon.errors import InputError, MimicError
+from ..addon.progress import Progress
+from ..addon.retarget import TargetCurves, retarget as core_retarget
+from . import convert, state
+from .bake import BakeRecord, bake_steps
+from .progress_ui import ProgressDisplay, redraw_sidebar
+from .scene_data import describe, scene_fps
+
+STEP_SECONDS = 0.05      # baking time per modal timer tick
+NAVIGATION = {"MOUSEMOVE", "INBETWEEN_MOUSEMOVE", "MIDDLEMOUSE", "WHEELUPMOUSE", "WHEELDOWNMOUSE",
+              "TRACKPADPAN", "TRACKPADZOOM", "MOUSEROTATE", "MOUSESMARTZOOM"}
+
+
+@dataclass
+class BakePlan:
+    """One target's retargeted curves, ready to key."""
+    target: str
+    curves: TargetCurves
+    missing: list = field(default_factory=list)     # row targets the object no longer has
+
+
+def _targets(scene, index: int) -> list:
+    s = scene.mimic
+    if index >= 0:
+        if index >= len(s.targets) or s.targets[index].object is None:
+            raise InputError(f"there is no target {index} with an object")
+        return [s.targets[index]]
+    items = [t for t in s.targets if t.enabled and t.object is not None]
+    if not items:
+        raise InputError("add a target object first (select it and click Add Selected in the Targets panel)")
+    return items
+
+
+class BakeJob:
+    """Retargeted curves for one or more targets, keyed a few F-Curves per ``step()``."""
+
+    def __init__(self, plans: list[BakePlan], clip: str, reduce: float | None = None):
+        self.plans, self.clip, self.reduce = plans, clip, reduce
+        self.record = BakeRecord()
+        self.total = sum(len(p.curves.controls) for p in plans)
+        self.frames = sum(len(p.curves.frames) * len(p.curves.controls) for p in plans)
+        self.done = 0
+        self.finished = self.cancelled = False
+        self.started = time.perf_counter()
+        self._steps = self._iterate()
+
+    @classmethod
+    def from_scene(cls, scene, target: int = -1) -> "BakeJob":
+        """Retarget the scene's current tracks onto its targets (all enabled ones, or index ``target``)."""
+        s = scene.mimic
+        tracks = state.current_tracks(scene)
+        items = _targets(scene, target)
+        fps = scene_fps(scene)
+        start, end = cliprange.resolve(tracks.frame_count, s.range_start if s.use_range else 0,
+                                       s.range_end if s.use_range else None)
+        offset = cliprange.retarget_offset(tracks.times, start, fps, s.frame_offset)
+        options = convert.retarget_options(s, scene.frame_start, frame_offset=offset)
+        plans = []
+        for item in items:
+            character = describe(item.object, head_bone=item.head_bone or None)
+            mapping = convert.mapping_from_rows(item, character)
+            curves = core_retarget(tracks, character, track_id=None if item.track_id < 0 else item.track_id,
+                                   mapping=mapping, options=options, scene_fps=fps)
+            if s.use_range:
+                first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start,
+                                                     s.frame_offset)
+                curves = cliprange.trim_curves(curves, first, last, (start, end))
+            missing = convert.missing_targets(mapping, character) if mapping is not None else []
+            plans.append(BakePlan(item.object.name, curves, missing))
+        return cls(plans, Path(tracks.source).stem or "mimic", convert.reduce_tolerance(s))
+
+    def _iterate(self):
+        for plan in self.plans:
+            for _ in bake_steps(plan.curves, self.clip, self.record, self.reduce):
+                self.done += 1
+                yield
+
+    def step(self, budget: float | None = None, max_curves: int | None = None) -> bool:
+        """Key F-Curves for about ``budget`` seconds (default ``STEP_SECONDS``; at least one F-Curve)
+        or ``max_curves`` of them; True once every F-Curve is keyed.
+
+        An error reverts everything this job wrote, then propagates.
+        """
+        if self.finished or self.cancelled:
+            return True
+        budget = STEP_SECONDS if budget is None else budget
+        t0 = time.perf_counter()
+        count = 0
+        try:
+            while True:
+                next(self._steps)
+                count += 1
+                if (max_curves is not None and count >= max_curves) or time.perf_counter() - t0 >= budget:
+                    return False
+        except StopIteration:
+            self.finished = True
+            return True
+        except BaseException:
+            self.record.revert()
+            self.cancelled = True
+            raise
+
+    def run(self) -> "BakeJob":
+        while not self.step(budget=math.inf):
+            pass
+        return self
+
+    def cancel(self) -> None:
+        """Remove every action and key this job created (the scene is as before the bake)."""
+        if not self.cancelled:
+            self._steps.close()
+            self.record.revert()
+            self.cancelled = True
+            self.record.cancelled = True
+
+    def progress(self) -> Progress:
+        """Keyed frames (summed over F-Curves) so far, as a ``Progress`` (frames/s, ETA)."""
+        done = round(self.frames * self.done / self.total) if self.total else 0
+        return Progress("baking", done, self.frames, time.perf_counter() - self.started)
+
+    def summary(self) -> str:
+        parts = []
+        for plan in self.plans:
+            rep = plan.curves.report
+            text = f"{plan.target}: {len(rep['channels_keyed'])} channels × {rep['frames_keyed']} frames"
+            if rep.get("neutral_frame") is not None:
+                text += f", neutral frame {rep['neutral_frame']}"
+            if plan.missing:
+                text += f", missing controls {', '.join(convert.short_name(k) for k in plan.missing[:6])}"
+            parts.append(text)
+        keys = f", {self.record.keys} keys" if self.record.keys else ""
+        return f"Baked '{self.clip}' — " + "; ".join(parts) + keys
+
+
+def _fail(op: Operator, exc: BaseException) -> set:
+    if isinstance(exc, MimicError):
+        op.report({'ERROR'}, str(exc))
+    else:
+        traceback.print_exception(exc)
+        op.report({'ERROR'}, f"Bake failed: {exc}")
+    return {'CANCELLED'}
+
+
+class MIMIC_OT_bake(Operator):
+    """Retarget the tracked performance onto the targets and key it into new actions (Esc cancels)"""
+    bl_idname = "mimic.bake"
+    bl_label = "Bake"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    target: IntProperty(name="Target", default=-1, min=-1,
+                        description="Index of the target to bake (-1: every enabled target)")
+
+    @classmethod
+    def poll(cls, context):
+        s = getattr(context.scene, "mimic", None)
+        if s is None or not state.has_tracks(context.scene):
+            cls.poll_message_set("Track a clip (or import a Live Link CSV) first")
+            return False
+        if not any(t.enabled and t.object is not None for t in s.targets):
+            cls.poll_message_set("Add a target object first")
+            return False
+        return True
+
+    def _done(self, context, job: BakeJob) -> set:
+        line = job.summary()
+        context.scene.mimic.status = line
+        self.report({'INFO'}, line)
+        redraw_sidebar(context)
+        return {'FINISHED'}
+
+    def execute(self, context):
+        try:
+            job = BakeJob.from_scene(context.scene, self.target).run()
+        except Exception as exc:
+            return _fail(self, exc)
+        return self._done(context, job)
+
+    def invoke(self, context, event):
+        try:
+            self.job = BakeJob.from_scene(context.scene, self.target)
+        except Exception as exc:
+            return _fail(self, exc)
+        self.display = ProgressDisplay(context, f"Baking {self.job.clip}")
+        context.window_manager.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def modal(self, context, event):
+        if event.type == 'ESC' and event.value == 'PRESS':
+            self.job.cancel()
+            self.display.end(context)
+            self.report({'INFO'}, "Bake cancelled; nothing was changed")
+            return {'CANCELLED'}
+        if event.type == 'TIMER':
+            try:
+                finished = self.job.step()
+            except Exception as exc:
+                self.display.end(context)
+                return _fail(self, exc)
+            self.display.update(context, self.job.progress())
+            if finished:
+                self.display.end(context)
+                return self._done(context, self.job)
+            return {'RUNNING_MODAL'}
+        return {'PASS_THROUGH'} if event.type in NAVIGATION else {'RUNNING_MODAL'}
+
+    def cancel(self, context):
+        self.job.cancel()
+        self.display.end(context)
+
+
+CLASSES = (MIMIC_OT_bake,)

@@ -1,0 +1,61 @@
+"""Progress display shared by the modal operators: progress bar, status bar text, sidebar status.
+
+A ``ProgressDisplay`` owns the window-manager timer of one modal operator, the progress bar
+(``window_manager.progress_begin/update/end``, in percent) and the workspace status text;
+``update`` takes an ``addon.progress.Progress`` so tracking and baking show the same line
+(frames done, frames/s, ETA). ``end`` removes all of it and redraws the sidebar.
+"""
+from __future__ import annotations
+
+from ..addon.progress import Progress
+
+TIMER_INTERVAL = 0.1     # seconds between modal updates
+
+
+def redraw_sidebar(context) -> None:
+    screen = getattr(context, "screen", None)
+    if screen is None:
+        return
+    for area in screen.areas:
+        if area.type in {"VIEW_3D", "IMAGE_EDITOR"}:
+            area.tag_redraw()
+
+
+def set_status(context, text: str | None) -> None:
+    """The workspace status bar text (None clears it)."""
+    workspace = getattr(context, "workspace", None)
+    if workspace is not None:
+        try:
+            workspace.status_text_set(text)
+        except (RuntimeError, TypeError):       # no status bar (background mode)
+            pass
+
+
+class ProgressDisplay:
+    def __init__(self, context, label: str):
+        self.label = label
+        self.wm = context.window_manager
+        self.timer = self.wm.event_timer_add(TIMER_INTERVAL, window=context.window)
+        self.wm.progress_begin(0, 100)
+        self.percent = 0
+        set_status(context, f"{label}: starting (Esc to cancel)")
+
+    def update(self, context, progress: Progress | None) -> str:
+        if progress is None:
+            return ""
+        if progress.total:
+            self.percent = max(0, min(100, int(100 * progress.done / progress.total)))
+            self.wm.progress_update(self.percent)
+        line = f"{self.label} — {progress.line()}"
+        set_status(context, line + "  (Esc to cancel)")
+        context.scene.mimic.status = line
+        redraw_sidebar(context)
+        return line
+
+    def end(self, context) -> None:
+        if self.timer is not None:
+            self.wm.event_timer_remove(self.timer)
+            self.timer = None
+        self.wm.progress_end()
+        set_status(context, None)
+        redraw_sidebar(context)

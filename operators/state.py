@@ -1,0 +1,106 @@
+"""Tracked results kept in memory for the session, keyed by the tracked file's path.
+
+Tracks are large (478 landmarks per frame), so the scene stores only a summary
+(``scene.mimic.tracked``) and the path of the TRACKS.json (or Live Link CSV) they were saved to;
+the ``Tracks`` object lives in this module's cache. After reopening a .blend the cache is empty
+and ``current_tracks`` reloads the saved file.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from pathlib import Path
+
+import bpy
+
+from ..addon import tracks as tracks_mod
+from ..addon.errors import InputError
+from ..addon.tracks import Track, Tracks
+
+_CACHE: dict[str, Tracks] = {}
+
+
+def key_for(path) -> str:
+    """The cache key of a source path: absolute (Blender's ``//`` resolved), normalised."""
+    if not path:
+        return ""
+    return os.path.normpath(bpy.path.abspath(str(path)))
+
+
+def tracks_file_for(source: str) -> Path:
+    """Where the TRACKS.json of ``source`` goes: next to the .blend, or the temp dir if it is unsaved."""
+    stem = Path(source).stem or "clip"
+    if bpy.data.filepath:
+        return Path(bpy.path.abspath("//")) / f"{stem}.tracks.json"
+    digest = hashlib.sha1(key_for(source).encode("utf-8", "surrogatepass")).hexdigest()[:8]
+    return Path(tempfile.gettempdir()) / "mimic" / f"{stem}-{digest}.tracks.json"
+
+
+def remember(scene, tracks: Tracks, saved_path: str | os.PathLike | None = None, key: str | None = None) -> str:
+    """Cache ``tracks`` and make them the scene's current tracks (summary in ``scene.mimic.tracked``)."""
+    key = key or key_for(tracks.source)
+    _CACHE[key] = tracks
+    s = scene.mimic
+    t = s.tracked
+    t.source = key
+    t.kind = tracks.kind
+    t.frames = tracks.frame_count
+    t.faces = len(tracks.tracks)
+    t.track_ids = ", ".join(str(tr.id) for tr in tracks.tracks)
+    t.fps = float(tracks.fps)
+    t.estimator = tracks.estimator or ""
+    t.path = str(saved_path) if saved_path else ""
+    last = max(tracks.frame_count - 1, 0)
+    if not s.use_range:
+        s.range_start, s.range_end = 0, last
+    else:
+        s.range_end = min(s.range_end, last)
+        s.range_start = min(s.range_start, s.range_end)
+    return key
+
+
+def forget_all() -> None:
+    _CACHE.clear()
+
+
+def cached(key: str) -> Tracks | None:
+    return _CACHE.get(key)
+
+
+def has_tracks(scene) -> bool:
+    """Cheap (for polls): tracks are in memory or their saved file exists."""
+    t = scene.mimic.tracked
+    if not t.source:
+        return False
+    return t.source in _CACHE or (bool(t.path) and os.path.isfile(bpy.path.abspath(t.path)))
+
+
+def current_tracks(scene) -> Tracks:
+    """The scene's current tracks (from memory, else reloaded from the saved file)."""
+    t = scene.mimic.tracked
+    if not t.source:
+        raise InputError("nothing tracked yet: track a video or import a Live Link CSV first")
+    found = _CACHE.get(t.source)
+    if found is not None:
+        return found
+    path = bpy.path.abspath(t.path) if t.path else ""
+    if not path or not os.path.isfile(path):
+        raise InputError(f"the tracks of '{Path(t.source).name}' are no longer available "
+                         f"({path or 'never saved'}): track the clip again")
+    if path.lower().endswith(".csv"):
+        from ..addon import livelink
+        found = livelink.read_tracks(path)
+    else:
+        found = tracks_mod.load(path)
+    _CACHE[t.source] = found
+    return found
+
+
+def track_for(tracks: Tracks, track_id: int) -> Track:
+    """The track a target follows: ``track_id`` < 0 is the main (longest) track."""
+    if not tracks.tracks:
+        raise InputError(f"no face was found in '{Path(tracks.source).name}'")
+    if track_id < 0:
+        return tracks.main_track()
+    return tracks.track(track_id)
