@@ -111,6 +111,10 @@ class BakeJob:
             while True:
                 next(self._steps)
                 count += 1
+                if self.done >= self.total:
+                    self._steps.close()
+                    self.finished = True
+                    return True
                 if (max_curves is not None and count >= max_curves) or time.perf_counter() - t0 >= budget:
                     return False
         except StopIteration:

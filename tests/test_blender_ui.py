@@ -360,3 +360,100 @@ def test_track_missing_file_reports_and_changes_nothing(addon, tmp_path):
         bpy.ops.mimic.track()
     assert s.tracked.source == "" and s.status == "" and not state.has_tracks(addon)
     assert state.cached(state.key_for(s.source_path)) is None
+
+
+# ---- the modal operators' event handling, driven directly ---------------------------------------
+# (the bpy module has no event loop, and there an INVOKE call runs execute instead)
+
+class FakeOperator:
+    """Stands in for the operator instance Blender would create: attributes and reports."""
+
+    def __init__(self, cls, **attrs):
+        from types import MethodType
+        self.reports = []
+        for name in ("_done", "_end", "_cancelled"):
+            if hasattr(cls, name):
+                setattr(self, name, MethodType(getattr(cls, name), self))
+        self.__dict__.update(attrs)
+
+    def report(self, kind, text):
+        self.reports.append((next(iter(kind)), text))
+
+
+TIMER = SimpleNamespace(type="TIMER", value="NOTHING")
+ESC = SimpleNamespace(type="ESC", value="PRESS")
+
+
+def test_modal_bake_events(addon, monkeypatch):
+    from mimic.operators import bake_ops
+    from mimic.operators.progress_ui import ProgressDisplay
+    obj = ready_to_bake(addon)
+    monkeypatch.setattr(bake_ops, "STEP_SECONDS", 0.0)       # one F-Curve per timer tick
+    op = FakeOperator(bake_ops.MIMIC_OT_bake, job=bake_ops.BakeJob.from_scene(addon),
+                      display=ProgressDisplay(bpy.context, "Baking synthetic"))
+    assert bake_ops.MIMIC_OT_bake.modal(op, bpy.context, TIMER) == {"RUNNING_MODAL"}
+    assert "frames/s" in addon.mimic.status and len(bpy.data.actions) == 1
+    assert bake_ops.MIMIC_OT_bake.modal(op, bpy.context, SimpleNamespace(type="A", value="PRESS")) == {"RUNNING_MODAL"}
+    assert bake_ops.MIMIC_OT_bake.modal(op, bpy.context, ESC) == {"CANCELLED"}
+    assert len(bpy.data.actions) == 0 and op.display.timer is None
+    key = obj.data.shape_keys
+    assert key.animation_data is None or key.animation_data.action is None
+    # to the end
+    op = FakeOperator(bake_ops.MIMIC_OT_bake, job=bake_ops.BakeJob.from_scene(addon),
+                      display=ProgressDisplay(bpy.context, "Baking synthetic"))
+    results = [bake_ops.MIMIC_OT_bake.modal(op, bpy.context, TIMER) for _ in range(3)]
+    assert results == [{"RUNNING_MODAL"}, {"RUNNING_MODAL"}, {"FINISHED"}]
+    assert len(keyed(obj.data.shape_keys, 'key_blocks["jawOpen"].value')) == N
+    assert addon.mimic.status.startswith("Baked 'synthetic'")
+
+
+def blank_frames(folder, n=3):
+    import cv2
+    folder.mkdir()
+    for i in range(n):
+        cv2.imwrite(str(folder / f"f{i}.png"), np.full((48, 64, 3), 40, np.uint8))
+    return folder
+
+
+@pytest.mark.filterwarnings("ignore::mimic.addon.pipeline.NoFaceWarning")
+def test_modal_track_no_face_and_cancel(addon, tmp_path, models_dir):
+    from mimic.operators import state, track_ops
+    from mimic.operators.progress_ui import ProgressDisplay
+    addon.mimic.source_path = str(blank_frames(tmp_path / "blank"))
+    job = track_ops.make_job(addon).start()
+    op = FakeOperator(track_ops.MIMIC_OT_track, job=job, display=ProgressDisplay(bpy.context, "Tracking blank"))
+    track_ops._RUNNING.append(job)
+    assert not bpy.ops.mimic.track.poll()                   # one tracking run at a time
+    job.join(60)
+    assert track_ops.MIMIC_OT_track.modal(op, bpy.context, TIMER) == {"CANCELLED"}
+    assert op.reports[-1][0] == "ERROR" and "No face found in 'blank'" in op.reports[-1][1]
+    assert addon.mimic.tracked.source == "" and not track_ops._RUNNING
+    # Esc: the progress callback returns False at the next frame and nothing changes
+    job = track_ops.make_job(addon)
+    job.cancel()
+    op = FakeOperator(track_ops.MIMIC_OT_track, job=job.start(), display=ProgressDisplay(bpy.context, "Tracking"))
+    assert track_ops.MIMIC_OT_track.modal(op, bpy.context, ESC) == {"CANCELLED"}
+    assert "cancelled" in op.reports[-1][1] and job.finished
+    assert job.tracks is None and addon.mimic.tracked.source == "" and not state.has_tracks(addon)
+
+
+def test_track_image_folder_saves_tracks_json(addon, tmp_path, models_dir):
+    import shutil
+    skimage_data = pytest.importorskip("skimage.data", reason="scikit-image ships the astronaut test image")
+    from pathlib import Path
+    from mimic.operators import state
+    face = Path(skimage_data.__file__).parent / "astronaut.png"
+    folder = tmp_path / "astronaut"
+    folder.mkdir()
+    for i in range(2):
+        shutil.copy(face, folder / f"f{i}.png")
+    bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
+    addon = bpy.context.scene
+    addon.mimic.source_path = str(folder)
+    addon.mimic.sequence_fps = 24
+    assert bpy.ops.mimic.track() == {"FINISHED"}
+    t = addon.mimic.tracked
+    assert (t.frames, t.faces, t.fps) == (2, 1, 24) and t.path == str(tmp_path / "astronaut.tracks.json")
+    assert Path(t.path).exists() and "Tracked 2 frames" in addon.mimic.status
+    state.forget_all()                                      # as after reopening the file: reloaded from disk
+    assert state.current_tracks(addon).frame_count == 2

@@ -233,3 +233,16 @@ def test_cli_retarget_errors(tmp_path, characters, case):
              "no_face": "no face", "missing_blend": "none.blend"}[case]
     assert words in last.lower() or words in last, last
     assert not out.exists()
+
+
+def test_docs_pipeline_example_runs(tmp_path, characters, media):
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    (clips / "obama.mp4").symlink_to(media / "obama.mp4")
+    proc = subprocess.run([sys.executable, str(ROOT / "docs" / "examples" / "batch_retarget.py"),
+                           str(characters / "koala.blend"), "koala", str(clips), str(tmp_path / "out")],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads((tmp_path / "out" / "obama.json").read_text())
+    assert report["frames_keyed"] > 50 and "neutral_frame" in report
+    assert (tmp_path / "out" / "obama.blend").exists()
