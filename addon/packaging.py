@@ -31,6 +31,10 @@ SETUP_HINT = "run setup.sh first"
 # Never inside a zip (dev-only); checked after every build.
 FORBIDDEN_PREFIXES = ("training/", "tests/", "docs/", ".venv", ".cache/", ".ci/", "dist/", "out/", "shared/",
                       "setup.sh", "requirements.txt", "pytest.ini", ".git")
+# What may sit at the top of a zip; anything else (a stray .blend, a scratch folder) stops the build: add it
+# here if it is meant to ship, or to [build] paths_exclude_pattern in blender_manifest.toml if not.
+SHIPPED_TOP = {"blender_manifest.toml", "__init__.py", "_package.py", "cli.py", "addon", "operators", "panels",
+               "models", "presets", "wheels", "LICENSE", "LICENSE.txt", "COPYING"}
 # Each platform's zip bundles exactly one of each (numpy is Blender's own and never bundled).
 BUNDLED = ("onnxruntime", "opencv_contrib_python_headless")
 
@@ -62,6 +66,11 @@ def find_blender_ext() -> Path:
         if not Path(env).is_file():
             raise BuildError(f"MIMIC_BLENDER_EXT={env} is not a file")
         return Path(env)
+    bpy = sys.modules.get("bpy")  # running inside Blender (blender -b --python cli.py -- build): its own copy
+    if bpy is not None and hasattr(bpy, "utils"):
+        path = Path(bpy.utils.system_resource("SCRIPTS")) / "addons_core" / "bl_pkg" / "cli" / "blender_ext.py"
+        if path.is_file():
+            return path
     spec = importlib.util.find_spec("bpy")
     if spec is None or not spec.submodule_search_locations:
         raise BuildError("Blender's extension tool not found: install the bpy module (" + SETUP_HINT
@@ -124,6 +133,10 @@ def check_zip(path: Path, split: bool = True) -> int:
     bad = [n for n in names if n.startswith(FORBIDDEN_PREFIXES) or "__pycache__/" in n or n.endswith(".pyc")]
     if bad:
         raise BuildError(f"{path.name} holds dev-only files, e.g. {bad[0]}")
+    stray = sorted({n.split("/")[0] for n in names} - SHIPPED_TOP)
+    if stray:
+        raise BuildError(f"{path.name} holds unexpected top-level entries {stray}: exclude them in "
+                         f"blender_manifest.toml [build] paths_exclude_pattern or list them in packaging.SHIPPED_TOP")
     wheels = [Path(n).name for n in names if n.endswith(".whl")]
     for dist in BUNDLED:
         count = sum(w.startswith(dist + "-") for w in wheels)

@@ -109,19 +109,30 @@ def test_register_unregister_leaves_nothing():
         assert "mimic" not in bpy.context.scene.bl_rna.properties
 
 
+ICONS = set(bpy.types.UILayout.bl_rna.functions["label"].parameters["icon"].enum_items.keys())
+
+
+def check_icon(kw):
+    assert kw.get("icon", "NONE") in ICONS, f"unknown icon {kw['icon']!r}"
+
+
 class FakeLayout:
-    """Records a panel's draw calls and checks every property, operator and list it names."""
+    """Records a panel's draw calls and checks every property, operator, list and icon it names."""
 
     def __init__(self, calls):
         self.calls = calls
 
     def __getattr__(self, name):            # row(), column(), box(), split(), ... and any attribute
-        return lambda *a, **k: FakeLayout(self.calls)
+        def sub(*a, **kw):
+            check_icon(kw)
+            return FakeLayout(self.calls)
+        return sub
 
     def __setattr__(self, name, value):
         object.__setattr__(self, name, value)
 
     def prop(self, data, prop, **kw):
+        check_icon(kw)
         assert prop in data.bl_rna.properties, f"{type(data).__name__} has no property {prop!r}"
         self.calls.append(("prop", prop))
         return FakeLayout(self.calls)
@@ -131,6 +142,7 @@ class FakeLayout:
         self.calls.append(("prop", prop))
 
     def operator(self, idname, **kw):
+        check_icon(kw)
         group, name = idname.split(".")
         assert hasattr(getattr(bpy.ops, group), name), idname
         self.calls.append(("operator", idname))
@@ -142,6 +154,7 @@ class FakeLayout:
         self.calls.append(("list", listtype))
 
     def label(self, **kw):
+        check_icon(kw)
         self.calls.append(("label", kw.get("text", "")))
 
 
@@ -226,7 +239,7 @@ def test_mapping_preset_round_trip(addon, tmp_path):
     assert bpy.ops.mimic.mapping_preset_load(filepath=str(path)) == {"FINISHED"}
     after = [(r.source, r.target, r.gain, r.offset, r.use_clamp_min, r.clamp_min, r.use_clamp_max, r.clamp_max,
               r.invert, r.enabled) for r in item.rows]
-    assert sorted(after) == pytest.approx(sorted(before)) or sorted(after) == sorted(before)
+    assert sorted(after) == sorted(before)
     with pytest.raises(RuntimeError, match="not a Mimic mapping preset"):
         (tmp_path / "bad.json").write_text("{}")
         bpy.ops.mimic.mapping_preset_load(filepath=str(tmp_path / "bad.json"))

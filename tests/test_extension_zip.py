@@ -27,7 +27,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from support import need
 
 from mimic.addon import packaging
 
@@ -94,7 +93,14 @@ def _wheel_platform(wheel: str) -> str:
 
 
 CHILD = r'''
-import json, os, sys, time
+import json, os, sys, time, traceback
+
+def _die(*exc_info):  # the bpy module can deadlock in its exit handlers after an error: leave at once
+    traceback.print_exception(*exc_info)
+    sys.stderr.flush()
+    os._exit(1)
+
+sys.excepthook = _die
 zip_path, image, result_path = sys.argv[1:4]
 PKG = "bl_ext.user_default.mimic"
 t = {}
@@ -187,6 +193,9 @@ json.dump({"timings": t, "faces": len(tracks.tracks), "operators": ops_run, "api
            "cv2": cv2.__version__, "onnxruntime": onnxruntime.__version__, "numpy": numpy.__version__,
            "cv2_file": cv2.__file__, "ort_file": onnxruntime.__file__, "bpy": bpy.app.version_string},
           open(result_path, "w"))
+sys.stdout.flush()
+sys.stderr.flush()
+os._exit(0)
 '''
 
 
@@ -211,7 +220,7 @@ def test_install_enable_use_disable_in_bare_blender(built, tmp_path):
     result = tmp_path / "result.json"
     t0 = time.perf_counter()
     proc = subprocess.run([str(BPY_ONLY), "-s", str(script), str(built["linux-x64"]), str(image), str(result)],
-                          cwd=tmp_path, env=_child_env(tmp_path), capture_output=True, text=True, timeout=300)
+                          cwd=tmp_path, env=_child_env(tmp_path), capture_output=True, text=True, timeout=180)
     wall = time.perf_counter() - t0
     assert proc.returncode == 0, f"child failed ({proc.returncode}):\n{proc.stdout[-3000:]}\n{proc.stderr[-6000:]}"
     info = json.loads(result.read_text())
