@@ -1,7 +1,9 @@
 """Loading the bundled models: one onnxruntime session per model per process.
 
 Models live in ``models/`` beside the add-on package; ``models/manifest.json`` (written by the
-build) records each file's sha256, which is checked once when the model is first opened.
+build) records each file's sha256, which is checked once when the model is first opened. Models
+the project trains itself are committed under ``models/trained/`` (opened as ``load("trained/NAME")``)
+with a ``NAME.json`` beside each whose ``sha256`` is checked the same way.
 Thread count is configurable (``set_threads``) because the tracker overlaps decoding with
 inference and usually wants one intra-op thread per session.
 """
@@ -32,6 +34,18 @@ def set_threads(n: int) -> None:
 
 def model_path(name: str) -> Path:
     return MODELS_DIR / f"{name}.onnx"
+
+
+def expected_sha256(name: str) -> str | None:
+    """The recorded sha256 of a model: its ``manifest.json`` entry, else the ``sha256`` of the JSON
+    beside a committed model (``models/trained/NAME.json``)."""
+    expected = _manifest().get(name, {}).get("sha256")
+    if expected:
+        return expected
+    sidecar = model_path(name).with_suffix(".json")
+    if sidecar.exists():
+        return json.loads(sidecar.read_text()).get("sha256")
+    return None
 
 
 def _manifest() -> dict:
@@ -73,7 +87,7 @@ def load(name: str, threads: int | None = None) -> Model:
             path = model_path(name)
             if not path.exists():
                 raise ModelError(f"model '{name}' is missing ({path}); run the set-up command to build the models")
-            expected = _manifest().get(name, {}).get("sha256")
+            expected = expected_sha256(name)
             if expected:
                 digest = hashlib.sha256(path.read_bytes()).hexdigest()
                 if digest != expected:

@@ -7,8 +7,6 @@ a few F-Curves at a time. ``cancel()`` (Esc) and any error revert through ``Bake
 no action and no key stay behind. ``execute`` bakes at once (scripts, tests, redo); ``invoke``
 runs the job modally with a progress bar. ``bl_options`` has UNDO, so one Ctrl+Z removes a bake.
 """
-from __future__ import annotations
-
 import math
 import time
 import traceback

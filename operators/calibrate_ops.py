@@ -6,8 +6,6 @@ bake picks); Frame checks that the chosen frame has a face. Either way the frame
 ``calibration_frame`` and, when the frame is inside the baked range, the playhead moves there so
 Preview shows it.
 """
-from __future__ import annotations
-
 import math
 
 from bpy.props import BoolProperty

@@ -4,8 +4,6 @@ An imported take becomes the scene's current tracks (one face, no landmarks: the
 exactly as if it had been tracked; an export writes one track of the current tracks in the
 layout Live Link Face itself writes (``addon/livelink.py``).
 """
-from __future__ import annotations
-
 from pathlib import Path
 
 from bpy.props import FloatProperty, IntProperty, StringProperty
@@ -68,7 +66,8 @@ class MIMIC_OT_export_livelink_csv(Operator, ExportHelper):
 
     def invoke(self, context, event):
         if not self.filepath:
-            self.filepath = str(Path(context.scene.mimic.tracked.source).with_suffix(".csv"))
+            source = Path(context.scene.mimic.tracked.source)
+            self.filepath = str(source.with_name(f"{source.stem}_track.csv"))
         return ExportHelper.invoke(self, context, event)
 
     def execute(self, context):

@@ -5,8 +5,6 @@ rules only, never a guess) and reports what matched and what did not; presets ar
 documents of ``addon.mapping`` (object names left out, so a preset fits any character with the
 same control names).
 """
-from __future__ import annotations
-
 from pathlib import Path
 
 from bpy.props import StringProperty

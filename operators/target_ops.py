@@ -16,7 +16,7 @@ class MIMIC_OT_target_add(Operator):
 
     @classmethod
     def poll(cls, context):
-        if not any(o.type in TARGET_TYPES for o in context.selected_objects or ()):
+        if not any(o.type in TARGET_TYPES for o in getattr(context, "selected_objects", None) or ()):
             cls.poll_message_set("Select a mesh with shape keys or an armature")
             return False
         return True

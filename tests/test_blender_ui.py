@@ -35,7 +35,8 @@ def synthetic_tracks(source="synthetic.mp4", kind="video", n=N, fps=FPS, width=6
 
 
 @pytest.fixture
-def addon():
+def scene():
+    """An empty factory scene at 30 fps with the add-on registered (unregistered afterwards)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
     mimic.register()
     from mimic.operators import state
@@ -95,14 +96,16 @@ def test_register_unregister_leaves_nothing():
     bpy.ops.wm.read_factory_settings(use_empty=True)
     for _ in range(2):                      # twice: a second register after unregister works too
         mimic.register()
-        classes = operators.CLASSES + panels.CLASSES
-        assert classes and all(c.is_registered for c in classes)
-        assert {c.bl_idname for c in operators.CLASSES if hasattr(c, "bl_idname") and "." in c.bl_idname} >= {
-            "mimic.track", "mimic.import_livelink_csv", "mimic.export_livelink_csv", "mimic.target_add",
-            "mimic.target_remove", "mimic.automap", "mimic.mapping_preset_save", "mimic.mapping_preset_load",
-            "mimic.calibrate", "mimic.bake", "mimic.preview_frame"}
-        assert isinstance(bpy.context.scene.mimic.targets, bpy.types.bpy_prop_collection)
-        mimic.unregister()
+        try:
+            classes = operators.CLASSES + panels.CLASSES
+            assert classes and all(c.is_registered for c in classes)
+            assert {c.bl_idname for c in operators.CLASSES if hasattr(c, "bl_idname") and "." in c.bl_idname} >= {
+                "mimic.track", "mimic.import_livelink_csv", "mimic.export_livelink_csv", "mimic.target_add",
+                "mimic.target_remove", "mimic.automap", "mimic.mapping_preset_save", "mimic.mapping_preset_load",
+                "mimic.calibrate", "mimic.bake", "mimic.preview_frame"}
+            assert isinstance(bpy.context.scene.mimic.targets, bpy.types.bpy_prop_collection)
+        finally:
+            mimic.unregister()
         assert not any(c.is_registered for c in classes)
         assert [n for n in dir(bpy.types) if n.startswith("MIMIC_")] == []
         assert not hasattr(bpy.types.Scene, "mimic")
@@ -167,7 +170,7 @@ def draw_all(context):
     return calls
 
 
-def test_panels_in_mimic_tab_and_draw(addon):
+def test_panels_in_mimic_tab_and_draw(scene):
     from mimic import panels
     from mimic.panels import lists
     panel_classes = [c for c in panels.CLASSES if issubclass(c, bpy.types.Panel)]
@@ -177,39 +180,39 @@ def test_panels_in_mimic_tab_and_draw(addon):
         assert hasattr(bpy.types, cls.__name__)
     calls = draw_all(bpy.context)                       # nothing tracked, no targets
     assert ("operator", "mimic.track") in calls and ("label", "Nothing tracked yet") in calls
-    obj = ready_to_bake(addon)
+    obj = ready_to_bake(scene)
     bpy.ops.mimic.automap()
     calls = draw_all(bpy.context)
     assert {("list", "MIMIC_UL_targets"), ("list", "MIMIC_UL_mapping"), ("operator", "mimic.bake")} <= set(calls)
     assert any(kind == "label" and "Key 1" in text for kind, text in calls)
-    item = addon.mimic.targets[0]
+    item = scene.mimic.targets[0]
     layout = FakeLayout([])
-    lists.MIMIC_UL_targets.draw_item(None, bpy.context, layout, addon.mimic, item, 0, addon.mimic, "active_target", 0)
+    lists.MIMIC_UL_targets.draw_item(None, bpy.context, layout, scene.mimic, item, 0, scene.mimic, "active_target", 0)
     lists.MIMIC_UL_mapping.draw_item(None, bpy.context, layout, item, item.rows[0], 0, item, "active_row", 0)
     assert obj.name == item.object.name
 
 
-def test_polls_grey_out_steps_that_cannot_run(addon):
+def test_polls_grey_out_steps_that_cannot_run(scene):
     assert not bpy.ops.mimic.bake.poll()
     assert not bpy.ops.mimic.track.poll()                   # no source chosen
     assert not bpy.ops.mimic.export_livelink_csv.poll()
     assert not bpy.ops.mimic.automap.poll()
-    with_tracks(addon)
+    with_tracks(scene)
     assert not bpy.ops.mimic.bake.poll()                    # tracks but no target
     face_mesh()
     bpy.ops.mimic.target_add()
     assert bpy.ops.mimic.bake.poll() and bpy.ops.mimic.automap.poll()
     assert not bpy.ops.mimic.calibrate.poll()               # calibration is off
-    addon.mimic.calibration_mode = "AUTO"
+    scene.mimic.calibration_mode = "AUTO"
     assert bpy.ops.mimic.calibrate.poll()
 
 
 # ---- targets, mapping, presets ------------------------------------------------------------------
 
-def test_target_add_and_automap(addon):
+def test_target_add_and_automap(scene):
     obj = face_mesh()
     assert bpy.ops.mimic.target_add() == {"FINISHED"}
-    s = addon.mimic
+    s = scene.mimic
     assert len(s.targets) == 1 and s.targets[0].object == obj and s.active_target == 0
     assert bpy.ops.mimic.target_add() == {"CANCELLED"}      # already a target: not added twice
     assert bpy.ops.mimic.automap() == {"FINISHED"}
@@ -223,11 +226,11 @@ def test_target_add_and_automap(addon):
     assert len(s.targets) == 0 and obj.name in bpy.data.objects
 
 
-def test_mapping_preset_round_trip(addon, tmp_path):
+def test_mapping_preset_round_trip(scene, tmp_path):
     face_mesh()
     bpy.ops.mimic.target_add()
     bpy.ops.mimic.automap()
-    item = addon.mimic.targets[0]
+    item = scene.mimic.targets[0]
     jaw = next(r for r in item.rows if r.source == "jawOpen")
     jaw.gain, jaw.offset, jaw.invert, jaw.use_clamp_min = 0.5, 0.1, True, False
     before = [(r.source, r.target, r.gain, r.offset, r.use_clamp_min, r.clamp_min, r.use_clamp_max, r.clamp_max,
@@ -247,8 +250,8 @@ def test_mapping_preset_round_trip(addon, tmp_path):
 
 # ---- bake ---------------------------------------------------------------------------------------
 
-def test_bake_keys_every_frame_and_one_undo_removes_it(addon):
-    obj = ready_to_bake(addon)
+def test_bake_keys_every_frame_and_one_undo_removes_it(scene):
+    obj = ready_to_bake(scene)
     bpy.ops.ed.undo_push(message="before bake")
     # ("EXEC_DEFAULT", True): called from Python an operator pushes its undo step only when asked,
     # as a click on the Bake button does
@@ -256,10 +259,10 @@ def test_bake_keys_every_frame_and_one_undo_removes_it(addon):
     key = obj.data.shape_keys
     k = keyed(key, 'key_blocks["jawOpen"].value')
     assert len(k) == N
-    np.testing.assert_allclose(k[:, 0], addon.frame_start + np.arange(N))
+    np.testing.assert_allclose(k[:, 0], scene.frame_start + np.arange(N))
     np.testing.assert_allclose(k[:, 1], np.linspace(0, 1, N), atol=1e-6)
     assert len(keyed(key, 'key_blocks["eyeBlink_L"].value')) == N
-    assert "Face: 3 channels × 20 frames" in addon.mimic.status
+    assert "Face: 3 channels × 20 frames" in scene.mimic.status
     assert len(bpy.data.actions) == 1
     bpy.ops.ed.undo()
     assert len(bpy.data.actions) == 0
@@ -267,10 +270,10 @@ def test_bake_keys_every_frame_and_one_undo_removes_it(addon):
     assert key.animation_data is None or key.animation_data.action is None
 
 
-def test_bake_uses_ui_rows_range_offset_and_reduction(addon):
-    obj = ready_to_bake(addon)
+def test_bake_uses_ui_rows_range_offset_and_reduction(scene):
+    obj = ready_to_bake(scene)
     bpy.ops.mimic.automap()
-    s = addon.mimic
+    s = scene.mimic
     item = s.targets[0]
     for r in item.rows:
         r.enabled = r.source == "jawOpen"
@@ -279,7 +282,7 @@ def test_bake_uses_ui_rows_range_offset_and_reduction(addon):
     assert bpy.ops.mimic.bake() == {"FINISHED"}
     key = obj.data.shape_keys
     k = keyed(key, 'key_blocks["jawOpen"].value')
-    np.testing.assert_allclose(k[:, 0], addon.frame_start + 10 + np.arange(5))
+    np.testing.assert_allclose(k[:, 0], scene.frame_start + 10 + np.arange(5))
     np.testing.assert_allclose(k[:, 1], 0.5 * np.linspace(0, 1, N)[5:10], atol=1e-6)
     with pytest.raises(AssertionError):
         keyed(key, 'key_blocks["eyeBlink_L"].value')        # disabled row: not baked
@@ -288,10 +291,10 @@ def test_bake_uses_ui_rows_range_offset_and_reduction(addon):
     assert len(keyed(obj.data.shape_keys, 'key_blocks["jawOpen"].value')) == 2     # a straight ramp
 
 
-def test_modal_bake_steps_and_cancel_leave_nothing(addon):
+def test_modal_bake_steps_and_cancel_leave_nothing(scene):
     from mimic.operators.bake_ops import BakeJob
-    obj = ready_to_bake(addon)
-    job = BakeJob.from_scene(addon)
+    obj = ready_to_bake(scene)
+    job = BakeJob.from_scene(scene)
     assert job.step(max_curves=1) is False                 # one F-Curve of three keyed
     assert len(bpy.data.actions) == 1 and job.progress().done > 0
     assert "frames/s" in job.progress().line()
@@ -301,15 +304,15 @@ def test_modal_bake_steps_and_cancel_leave_nothing(addon):
     assert key.animation_data is None or key.animation_data.action is None
     assert job.step() is True                               # a cancelled job does nothing more
     # stepping to the end bakes the same keys as execute()
-    job = BakeJob.from_scene(addon)
+    job = BakeJob.from_scene(scene)
     while not job.step(max_curves=1):
         pass
     assert job.record.keys == 3 * N and len(keyed(obj.data.shape_keys, 'key_blocks["jawOpen"].value')) == N
 
 
-def test_bake_error_reports_and_changes_nothing(addon):
-    ready_to_bake(addon)
-    addon.mimic.calibration_mode, addon.mimic.calibration_frame = "FRAME", 500
+def test_bake_error_reports_and_changes_nothing(scene):
+    ready_to_bake(scene)
+    scene.mimic.calibration_mode, scene.mimic.calibration_frame = "FRAME", 500
     with pytest.raises(RuntimeError, match="calibration frame 500"):
         bpy.ops.mimic.bake()
     assert len(bpy.data.actions) == 0
@@ -317,29 +320,29 @@ def test_bake_error_reports_and_changes_nothing(addon):
 
 # ---- calibrate, preview, Live Link, tracking ----------------------------------------------------
 
-def test_calibrate_auto_and_frame(addon):
-    with_tracks(addon)
-    s = addon.mimic
+def test_calibrate_auto_and_frame(scene):
+    with_tracks(scene)
+    s = scene.mimic
     s.calibration_mode = "AUTO"
     assert bpy.ops.mimic.calibrate() == {"FINISHED"}
     assert s.calibration_frame == 0 and "clip frame 0" in s.status
-    assert addon.frame_current == addon.frame_start
+    assert scene.frame_current == scene.frame_start
     s.calibration_mode, s.calibration_frame = "FRAME", 7
     assert bpy.ops.mimic.calibrate() == {"FINISHED"}
-    assert addon.frame_current == addon.frame_start + 7
+    assert scene.frame_current == scene.frame_start + 7
     s.calibration_frame = 99
     with pytest.raises(RuntimeError, match="outside the clip"):
         bpy.ops.mimic.calibrate()
 
 
-def test_preview_frame_draws_landmarks(addon, tmp_path):
+def test_preview_frame_draws_landmarks(scene, tmp_path):
     cv2 = pytest.importorskip("cv2")
     folder = tmp_path / "frames"
     folder.mkdir()
     for i in range(N):
         cv2.imwrite(str(folder / f"f{i:03d}.png"), np.full((48, 64, 3), 40, np.uint8))
-    with_tracks(addon, synthetic_tracks(source=str(folder), kind="images"))
-    addon.frame_set(addon.frame_start + 3)
+    with_tracks(scene, synthetic_tracks(source=str(folder), kind="images"))
+    scene.frame_set(scene.frame_start + 3)
     assert bpy.ops.mimic.preview_frame() == {"FINISHED"}
     img = bpy.data.images["Mimic Preview"]
     assert tuple(img.size) == (64, 48)
@@ -350,28 +353,28 @@ def test_preview_frame_draws_landmarks(addon, tmp_path):
     assert px[2, 60, :3] == pytest.approx([40 / 255] * 3, abs=0.02)
 
 
-def test_livelink_csv_export_import(addon, tmp_path):
-    with_tracks(addon)
+def test_livelink_csv_export_import(scene, tmp_path):
+    with_tracks(scene)
     path = tmp_path / "take.csv"
     assert bpy.ops.mimic.export_livelink_csv(filepath=str(path)) == {"FINISHED"}
     assert path.read_text().startswith("Timecode,BlendShapeCount,EyeBlinkLeft")
     from mimic.operators import state
     state.forget_all()
-    addon.mimic.tracked.source = ""
+    scene.mimic.tracked.source = ""
     assert bpy.ops.mimic.import_livelink_csv(filepath=str(path)) == {"FINISHED"}
-    t = addon.mimic.tracked
+    t = scene.mimic.tracked
     assert (t.kind, t.frames, t.faces) == ("livelink", N, 1)
-    tracks = state.current_tracks(addon)
+    tracks = state.current_tracks(scene)
     np.testing.assert_allclose(tracks.tracks[0].coefficients[:, INDEX["jawOpen"]], np.linspace(0, 1, N), atol=1e-4)
 
 
-def test_track_missing_file_reports_and_changes_nothing(addon, tmp_path):
+def test_track_missing_file_reports_and_changes_nothing(scene, tmp_path):
     from mimic.operators import state
-    s = addon.mimic
+    s = scene.mimic
     s.source_path = str(tmp_path / "missing.mp4")
     with pytest.raises(RuntimeError, match="not found"):
         bpy.ops.mimic.track()
-    assert s.tracked.source == "" and s.status == "" and not state.has_tracks(addon)
+    assert s.tracked.source == "" and s.status == "" and not state.has_tracks(scene)
     assert state.cached(state.key_for(s.source_path)) is None
 
 
@@ -397,27 +400,27 @@ TIMER = SimpleNamespace(type="TIMER", value="NOTHING")
 ESC = SimpleNamespace(type="ESC", value="PRESS")
 
 
-def test_modal_bake_events(addon, monkeypatch):
+def test_modal_bake_events(scene, monkeypatch):
     from mimic.operators import bake_ops
     from mimic.operators.progress_ui import ProgressDisplay
-    obj = ready_to_bake(addon)
+    obj = ready_to_bake(scene)
     monkeypatch.setattr(bake_ops, "STEP_SECONDS", 0.0)       # one F-Curve per timer tick
-    op = FakeOperator(bake_ops.MIMIC_OT_bake, job=bake_ops.BakeJob.from_scene(addon),
+    op = FakeOperator(bake_ops.MIMIC_OT_bake, job=bake_ops.BakeJob.from_scene(scene),
                       display=ProgressDisplay(bpy.context, "Baking synthetic"))
     assert bake_ops.MIMIC_OT_bake.modal(op, bpy.context, TIMER) == {"RUNNING_MODAL"}
-    assert "frames/s" in addon.mimic.status and len(bpy.data.actions) == 1
+    assert "frames/s" in scene.mimic.status and len(bpy.data.actions) == 1
     assert bake_ops.MIMIC_OT_bake.modal(op, bpy.context, SimpleNamespace(type="A", value="PRESS")) == {"RUNNING_MODAL"}
     assert bake_ops.MIMIC_OT_bake.modal(op, bpy.context, ESC) == {"CANCELLED"}
     assert len(bpy.data.actions) == 0 and op.display.timer is None
     key = obj.data.shape_keys
     assert key.animation_data is None or key.animation_data.action is None
     # to the end
-    op = FakeOperator(bake_ops.MIMIC_OT_bake, job=bake_ops.BakeJob.from_scene(addon),
+    op = FakeOperator(bake_ops.MIMIC_OT_bake, job=bake_ops.BakeJob.from_scene(scene),
                       display=ProgressDisplay(bpy.context, "Baking synthetic"))
     results = [bake_ops.MIMIC_OT_bake.modal(op, bpy.context, TIMER) for _ in range(3)]
     assert results == [{"RUNNING_MODAL"}, {"RUNNING_MODAL"}, {"FINISHED"}]
     assert len(keyed(obj.data.shape_keys, 'key_blocks["jawOpen"].value')) == N
-    assert addon.mimic.status.startswith("Baked 'synthetic'")
+    assert scene.mimic.status.startswith("Baked 'synthetic'")
 
 
 def blank_frames(folder, n=3):
@@ -429,28 +432,28 @@ def blank_frames(folder, n=3):
 
 
 @pytest.mark.filterwarnings("ignore::mimic.addon.pipeline.NoFaceWarning")
-def test_modal_track_no_face_and_cancel(addon, tmp_path, models_dir):
+def test_modal_track_no_face_and_cancel(scene, tmp_path, models_dir):
     from mimic.operators import state, track_ops
     from mimic.operators.progress_ui import ProgressDisplay
-    addon.mimic.source_path = str(blank_frames(tmp_path / "blank"))
-    job = track_ops.make_job(addon).start()
+    scene.mimic.source_path = str(blank_frames(tmp_path / "blank"))
+    job = track_ops.make_job(scene).start()
     op = FakeOperator(track_ops.MIMIC_OT_track, job=job, display=ProgressDisplay(bpy.context, "Tracking blank"))
     track_ops._RUNNING.append(job)
     assert not bpy.ops.mimic.track.poll()                   # one tracking run at a time
     job.join(60)
     assert track_ops.MIMIC_OT_track.modal(op, bpy.context, TIMER) == {"CANCELLED"}
     assert op.reports[-1][0] == "ERROR" and "No face found in 'blank'" in op.reports[-1][1]
-    assert addon.mimic.tracked.source == "" and not track_ops._RUNNING
+    assert scene.mimic.tracked.source == "" and not track_ops._RUNNING
     # Esc: the progress callback returns False at the next frame and nothing changes
-    job = track_ops.make_job(addon)
+    job = track_ops.make_job(scene)
     job.cancel()
     op = FakeOperator(track_ops.MIMIC_OT_track, job=job.start(), display=ProgressDisplay(bpy.context, "Tracking"))
     assert track_ops.MIMIC_OT_track.modal(op, bpy.context, ESC) == {"CANCELLED"}
     assert "cancelled" in op.reports[-1][1] and job.finished
-    assert job.tracks is None and addon.mimic.tracked.source == "" and not state.has_tracks(addon)
+    assert job.tracks is None and scene.mimic.tracked.source == "" and not state.has_tracks(scene)
 
 
-def test_track_image_folder_saves_tracks_json(addon, tmp_path, models_dir):
+def test_track_image_folder_saves_tracks_json(scene, tmp_path, models_dir):
     import shutil
     skimage_data = pytest.importorskip("skimage.data", reason="scikit-image ships the astronaut test image")
     from pathlib import Path
@@ -461,12 +464,12 @@ def test_track_image_folder_saves_tracks_json(addon, tmp_path, models_dir):
     for i in range(2):
         shutil.copy(face, folder / f"f{i}.png")
     bpy.ops.wm.save_as_mainfile(filepath=str(tmp_path / "shot.blend"))
-    addon = bpy.context.scene
-    addon.mimic.source_path = str(folder)
-    addon.mimic.sequence_fps = 24
+    scene = bpy.context.scene
+    scene.mimic.source_path = str(folder)
+    scene.mimic.sequence_fps = 24
     assert bpy.ops.mimic.track() == {"FINISHED"}
-    t = addon.mimic.tracked
+    t = scene.mimic.tracked
     assert (t.frames, t.faces, t.fps) == (2, 1, 24) and t.path == str(tmp_path / "astronaut.tracks.json")
-    assert Path(t.path).exists() and "Tracked 2 frames" in addon.mimic.status
+    assert Path(t.path).exists() and "Tracked 2 frames" in scene.mimic.status
     state.forget_all()                                      # as after reopening the file: reloaded from disk
-    assert state.current_tracks(addon).frame_count == 2
+    assert state.current_tracks(scene).frame_count == 2

@@ -86,8 +86,11 @@ class Basis:
         idw = np.asarray(identity, np.float32)
         exw = np.asarray(expression, np.float32)
         k = idw.shape[-1]
-        out = self.neutral + np.tensordot(idw, self.identity[:k], axes=(-1, 0))
-        return out + np.tensordot(exw, self.expression, axes=(-1, 0))
+        w = np.concatenate([idw, exw], -1)
+        rows = np.concatenate([self.identity[:k], self.expression]).reshape(k + len(self.expression), -1)
+        out = w.reshape(-1, w.shape[-1]) @ rows
+        out += self.neutral.reshape(1, -1)
+        return out.reshape(w.shape[:-1] + self.neutral.shape)
 
 
 class ICTModel:

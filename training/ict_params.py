@@ -307,3 +307,102 @@ def camera_vertices(model, rig, frame: dict) -> np.ndarray:
     v = model.mesh(frame["identity"], frame["expression"])
     rig.apply(v, frame["identity"], frame["gaze"])
     return head_to_camera(v, frame["rotation"], frame["translation"])
+
+
+# -- batched samplers (the same distributions as sample_expression / sample_gaze, vectorised) ---------
+def _bilateral_batch(e: np.ndarray, rng: np.random.Generator, name: str, amp: np.ndarray, on: np.ndarray,
+                     one_sided_p: float = 0.15) -> None:
+    """Vectorised ``_set_bilateral`` on the rows ``on`` (bool (N,)) with amplitudes ``amp`` (N,)."""
+    n = len(e)
+    if not on.any():
+        return
+    if name in ("jawLateral", "mouthLateral"):
+        a, b = ("jawLeft", "jawRight") if name == "jawLateral" else ("mouthLeft", "mouthRight")
+        scale = 0.8 if name == "jawLateral" else 1.0
+        left = rng.random(n) < 0.5
+        for ch, m in ((a, left), (b, ~left)):
+            rows = on & m
+            e[rows, EI[ch]] = np.maximum(e[rows, EI[ch]], amp[rows] * scale)
+        return
+    if name in ("mouthRoll", "mouthShrug"):
+        which = rng.integers(3, size=n)
+        for k, ch in enumerate((name + "Lower", name + "Upper")):
+            rows = on & ((which == 2) | (which == k))
+            v = amp * rng.uniform(0.7, 1.0, n)
+            e[rows, EI[ch]] = np.maximum(e[rows, EI[ch]], v[rows])
+        return
+    ids = _pair(name)
+    if len(ids) == 1:
+        e[on, ids[0]] = np.maximum(e[on, ids[0]], amp[on])
+        return
+    one = rng.random(n) < one_sided_p
+    side = rng.integers(2, size=n)
+    weak = amp * rng.uniform(0.0, 0.3, n)
+    s = np.clip(rng.normal(0, 0.12, n), -0.4, 0.4)
+    left = np.where(one, np.where(side == 0, amp, weak), amp * (1 + s))
+    right = np.where(one, np.where(side == 0, weak, amp), amp * (1 - s))
+    for i, v in zip(ids, (left, right)):
+        e[on, i] = np.maximum(e[on, i], v[on])
+
+
+def sample_expressions(rng: np.random.Generator, n: int, n_groups_p: np.ndarray = N_GROUPS_P,
+                       extra_p: float = 0.3) -> np.ndarray:
+    """(n, 53): ``n`` draws from the distribution of ``sample_expression`` (a different random stream)."""
+    e = np.zeros((n, len(EXPRESSIONS)))
+    p = n_groups_p / n_groups_p.sum()
+    k = np.searchsorted(np.cumsum(p), rng.random(n), side="right").clip(0, len(p) - 1)
+    # k templates without replacement, weights _TEMPLATE_P (Gumbel top-k == sequential sampling)
+    keys = np.log(_TEMPLATE_P)[None] - np.log(-np.log(rng.random((n, len(TEMPLATES)))))
+    rank = np.argsort(np.argsort(-keys, axis=1), axis=1)
+    active = rank < k[:, None]
+    for t, (_, main, companions) in enumerate(TEMPLATES):
+        on = active[:, t]
+        amp = rng.uniform(0.25, 1.0, n)
+        _bilateral_batch(e, rng, main, amp, on, one_sided_p=0.1 if main == "eyeBlink" else 0.15)
+        for comp, pc, (lo, hi) in companions:
+            sub = on & (rng.random(n) < pc)
+            _bilateral_batch(e, rng, comp, amp * rng.uniform(lo, hi, n), sub)
+    pool = np.array([i for i in range(len(EXPRESSIONS)) if i not in GAZE_CHANNELS])
+    extra = rng.random(n) < extra_p
+    n_extra = rng.integers(1, 4, size=n)
+    order = np.argsort(rng.random((n, len(pool))), axis=1)
+    vals = rng.uniform(0.0, 0.35, (n, 3))
+    for j in range(3):
+        rows = np.nonzero(extra & (n_extra > j))[0]
+        ch = pool[order[rows, j]]
+        e[rows, ch] = np.maximum(e[rows, ch], vals[rows, j])
+    mc, jo = EI["mouthClose"], EI["jawOpen"]
+    e[:, mc] = np.minimum(e[:, mc], e[:, jo])
+    e = np.clip(e, 0.0, 1.0)
+    for a, b in EXCLUSIVE:
+        i, j = EI[a], EI[b]
+        both = (e[:, i] > 0) & (e[:, j] > 0)
+        drop_j = both & (e[:, i] >= e[:, j])
+        drop_i = both & ~drop_j
+        e[drop_j, j] = 0.0
+        e[drop_i, i] = 0.0
+    return e.astype(np.float32)
+
+
+def sample_gazes(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, 2, 2): ``n`` draws from the distribution of ``sample_gaze``."""
+    zero = rng.random(n) < 0.35
+    yaw = rng.uniform(-GAZE_H, GAZE_H, n) * (rng.random(n) >= 0.25)
+    pitch = rng.uniform(-GAZE_V, GAZE_V, n) * (rng.random(n) >= 0.4)
+    verg = np.abs(rng.normal(0, np.radians(2.0), n))
+    g = np.stack([np.stack([yaw + verg, pitch], -1), np.stack([yaw - verg, pitch], -1)], 1)
+    g[zero] = 0.0
+    return g
+
+
+def gazes_to_expressions(gaze: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """Vectorised ``gaze_to_expression``: (n, 2, 2), (n, 53) -> (n, 53)."""
+    e = np.array(e, np.float32)
+    for k, side in enumerate("RL"):
+        yaw, pitch = gaze[:, k, 0], gaze[:, k, 1]
+        out = -yaw if side == "R" else yaw
+        e[:, EI[f"eyeLookOut_{side}"]] = np.clip(np.maximum(out, 0) / GAZE_H, 0, 1)
+        e[:, EI[f"eyeLookIn_{side}"]] = np.clip(np.maximum(-out, 0) / GAZE_H, 0, 1)
+        e[:, EI[f"eyeLookDown_{side}"]] = np.clip(np.maximum(pitch, 0) / GAZE_V, 0, 1)
+        e[:, EI[f"eyeLookUp_{side}"]] = np.clip(np.maximum(-pitch, 0) / GAZE_V, 0, 1)
+    return e

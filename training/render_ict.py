@@ -77,7 +77,10 @@ def sample_appearance(rng: np.random.Generator, grey: bool = False) -> dict:
     app = {
         "grey": float(grey), "skin": skin, "hair": hair, "iris": iris, "lip": lip,
         "sclera": np.array([0.75, 0.68, 0.62]) * rng.uniform(0.75, 1.0),
-        "brow_width": rng.uniform(0.8, 1.35), "brow_density": rng.uniform(0.55, 1.0),
+        "brow_width": rng.uniform(0.8, 1.3), "brow_density": rng.uniform(0.55, 1.0),
+        # vertical brow position (cm from the ICT 68-point brow line): centred where MediaPipe's
+        # canonical face has its brows (0.245 inter-ocular distances above the eye line)
+        "brow_offset": rng.uniform(-0.85, -0.35),
         "lash_width": rng.uniform(0.05, 0.13), "lash_density": rng.uniform(0.4, 0.95),
         "hairline": rng.uniform(-1.5, 1.5) if rng.random() < 0.75 else 99.0,   # 99: bald
         "pupil": rng.uniform(0.14, 0.28), "iris_radius": rng.uniform(0.56, 0.64),
@@ -121,20 +124,29 @@ def sample(split: str, index: int, seed: int, size: int) -> tuple[dict, dict]:
 
 
 # -- painting fields (per vertex, from the neutral mesh) -----------------------------------------
-def _polyline_distance(p: np.ndarray, line: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance of points (N, 3) to a polyline (M, 3) and the arc-length fraction of the nearest point."""
-    seg_len = np.linalg.norm(np.diff(line, axis=0), axis=1)
+def _polyline_distance(p: np.ndarray, line: np.ndarray):
+    """For points (N, 3) and a polyline (M, 3): distance, nearest point (N, 3), arc-length fraction
+    (0..1) of the nearest point, and that fraction extended beyond the ends (< 0 before the first
+    point, > 1 after the last, measured along the end segments)."""
+    seg = np.diff(line, axis=0)
+    seg_len = np.linalg.norm(seg, axis=1)
     cum = np.concatenate([[0], np.cumsum(seg_len)])
     best = np.full(len(p), np.inf)
+    near = np.zeros_like(p)
     frac = np.zeros(len(p))
-    for i in range(len(line) - 1):
-        a, b = line[i], line[i + 1]
-        t = np.clip(((p - a) @ (b - a)) / max((b - a) @ (b - a), 1e-12), 0, 1)
-        d = np.linalg.norm(p - (a + t[:, None] * (b - a)), axis=1)
+    for i in range(len(seg)):
+        t = np.clip(((p - line[i]) @ seg[i]) / (seg[i] @ seg[i]), 0, 1)
+        q = line[i] + t[:, None] * seg[i]
+        d = np.linalg.norm(p - q, axis=1)
         closer = d < best
-        best[closer] = d[closer]
+        best[closer], near[closer] = d[closer], q[closer]
         frac[closer] = (cum[i] + t[closer] * seg_len[i]) / cum[-1]
-    return best, frac
+    ext = frac.copy()
+    t0 = ((p - line[0]) @ seg[0]) / (seg[0] @ seg[0])
+    t1 = ((p - line[-2]) @ seg[-1]) / (seg[-1] @ seg[-1])
+    ext = np.where(frac <= 0, np.minimum(t0, 0) * seg_len[0] / cum[-1], ext)
+    ext = np.where(frac >= 1, 1 + np.maximum(t1 - 1, 0) * seg_len[-1] / cum[-1], ext)
+    return best, near, frac, ext
 
 
 def _polygon_signed_distance(p: np.ndarray, poly: np.ndarray) -> np.ndarray:
@@ -159,17 +171,20 @@ def paint_fields(model: ICTModel) -> dict[str, np.ndarray]:
     skin = np.zeros(len(n), bool)
     for part in ("Face", "Head and Neck"):
         skin[model.part(part)] = True
-    # brows: distance to the brow line over the half-width profile (thick at the head, thin at the tail)
-    brow = big.copy()
+    # brows: signed distance (cm, + above) from the 68-point brow line, the half-width profile along
+    # it (thick at the head, thin at the tail) and a penalty beyond its ends; the shader shifts the
+    # brow vertically per sample (``brow_offset``) and thresholds |v - offset| / width
+    brow_v, brow_w, brow_end = big.copy(), np.full(len(n), 0.3), big.copy()
+    best = np.full(len(n), np.inf)
+    zone = skin & (n[:, 2] > 4.0)
     for ids in (np.arange(17, 22), np.arange(26, 21, -1)):   # outer -> inner, per side
         line = lm[ids]
-        # the 68-point brow landmarks sit on the upper-middle of the brow: lower the line a little
-        line = line + np.array([0.0, -0.15, 0.0])
-        d, frac = _polyline_distance(n, line)
-        width = 0.28 + 0.22 * frac       # cm, half-width
-        # taper beyond the ends of the line
-        val = d / width
-        brow = np.minimum(brow, np.where(skin & (n[:, 2] > 4.0), val, 50.0))
+        d, q, frac, t_ext = _polyline_distance(n, line)
+        nearer = zone & (d < best)
+        best[nearer] = d[nearer]
+        brow_v[nearer] = np.sign(n[nearer, 1] - q[nearer, 1]) * d[nearer]
+        brow_w[nearer] = 0.28 + 0.22 * frac[nearer]
+        brow_end[nearer] = 10.0 * (np.maximum(-t_ext[nearer], 0) + np.maximum(t_ext[nearer] - 1, 0))
     # lips: signed distance (cm) to the outer lip contour, frontal projection
     lip = big.copy()
     front = skin & (n[:, 2] > 8.5) & (n[:, 1] < -1.5) & (n[:, 1] > -5.5)
@@ -199,7 +214,8 @@ def paint_fields(model: ICTModel) -> dict[str, np.ndarray]:
         r = np.hypot(q[:, 0], q[:, 1])
         eye[ids] = np.where(q[:, 2] > 0, r, 5.0)
     return {k: v.astype(np.float32) for k, v in
-            {"brow": brow, "lip": lip, "lash": lash, "hair": hair, "eye": eye}.items()}
+            {"brow_v": brow_v, "brow_w": brow_w, "brow_end": brow_end, "lip": lip, "lash": lash, "hair": hair,
+             "eye": eye}.items()}
 
 
 # -- the Blender scene ---------------------------------------------------------------------------
@@ -380,7 +396,11 @@ class Scene:
         hair = self._rgb(nt, "hair", (0.05, 0.03, 0.02))
         # brows: hairy edge from fine noise, density from coarse noise
         bw = self._value(nt, "brow_width", 1.0)
-        browfield = self._math(nt, "ADD", self._attr(nt, "brow"),
+        rel = self._math(nt, "ABSOLUTE", self._math(nt, "SUBTRACT", self._attr(nt, "brow_v"),
+                                                    self._value(nt, "brow_offset", -0.6)), 0.0)
+        browfield = self._math(nt, "ADD", self._math(nt, "DIVIDE", rel, self._attr(nt, "brow_w")),
+                               self._attr(nt, "brow_end"))
+        browfield = self._math(nt, "ADD", browfield,
                                self._math(nt, "MULTIPLY", self._math(nt, "SUBTRACT", self._noise(nt, 12.0, 2.0), 0.5), 0.6))
         browmask = self._ramp(nt, browfield, self._math(nt, "SUBTRACT", bw, 0.25), bw, invert=True)
         browmask = self._math(nt, "MULTIPLY", browmask, self._value(nt, "brow_density", 0.8))
@@ -485,7 +505,7 @@ class Scene:
         self.cam.data.lens = float(frame["focal"]) * 36.0 / w
         for key in ("skin", "lip", "hair", "iris", "sclera"):
             self.nodes[key].outputs[0].default_value = (*app[key].tolist(), 1.0)
-        for key in ("skin_variation", "brow_width", "brow_density", "lash_width", "lash_density", "hairline",
+        for key in ("skin_variation", "brow_width", "brow_offset", "brow_density", "lash_width", "lash_density", "hairline",
                     "pupil", "iris_radius", "roughness"):
             self.nodes[key].outputs[0].default_value = float(app[key])
         if float(app["grey"]):

@@ -61,4 +61,4 @@ def create(name: str | None = None) -> Estimator:
 
 
 def _load_builtin() -> None:
-    from . import mediapipe  # noqa: F401  (registers itself)
+    from . import mediapipe, mimic  # noqa: F401  (register themselves)

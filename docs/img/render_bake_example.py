@@ -92,12 +92,15 @@ def main():
         scene.render.filepath = str(tmp)
         bpy.ops.render.render(write_still=True)
         tile = cv2.imread(str(tmp))
-        cv2.putText(tile, f"frame {scene.frame_start + i}: {label}", (8, SIZE - 10), cv2.FONT_HERSHEY_SIMPLEX,
+        band = np.empty((24, SIZE, 3), np.uint8)
+        band[:] = tile[0, 0]                                # a caption strip in the background colour
+        cv2.putText(band, f"frame {scene.frame_start + i}: {label}", (8, 17), cv2.FONT_HERSHEY_SIMPLEX,
                     0.45, (235, 235, 235), 1, cv2.LINE_AA)
-        tiles.append(tile)
+        tiles.append(np.concatenate([band, tile], axis=0))
     OUT.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(OUT), np.concatenate(tiles, axis=1))
     print("wrote", OUT)
+    mimic.unregister()      # the bpy module hangs at exit while Python-defined classes are registered
 
 
 if __name__ == "__main__":
