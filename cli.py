@@ -4,6 +4,7 @@ Commands:
   track     VIDEO_OR_IMAGE_DIR --out TRACKS.json [--csv OUT.csv] [--face ID] [--estimator NAME] [--fps N]
   retarget  --blend IN.blend (--video V | --tracks T) --target OBJ ... --out OUT.blend [--report R.json]
   bench   per-stage timings and end-to-end frames/s on the shared clips (writes docs/benchmarks.md)
+  bench-accuracy  estimator accuracy (mimic vs mediapipe) on the val renders and real clips (docs/benchmarks.md)
   build   [--out dist/] [--no-split]  the installable extension zips, one per platform (after setup.sh)
 
 Exit codes: 0 success (a clip with no face is a success with a warning), 2 bad input or
@@ -77,6 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--calibrate", default="none", help="neutral calibration: auto, none or a 0-based frame (default: none)")
     r.add_argument("--filter", default="oneeuro", choices=["oneeuro", "kalman", "none"], help="temporal filter (default: oneeuro)")
     r.add_argument("--head-bone", default=None, help="armature bone head rotation drives (default: auto-find 'Head')")
+    r.add_argument("--head-object", default=None,
+                   help="object whose rotation head pose drives, e.g. the head mesh itself (default: none)")
     r.add_argument("--frame-offset", type=float, default=0.0, help="scene frames added to every key (default: 0)")
     r.add_argument("--reduce", type=float, default=None, metavar="TOLERANCE",
                    help="keep only the keys needed to stay within TOLERANCE (default: one key per frame)")
@@ -91,6 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder with obama.mp4 (default ../shared/data/media)")
     b.add_argument("--frames", type=int, default=600, help="length of the looped benchmark clip (default 600)")
     b.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
+
+    a = sub.add_parser("bench-accuracy", help="coefficient accuracy: mimic vs mediapipe (val renders, real clips)",
+                       description="Score the estimators on the held-out ICT val renders and the shared clips; "
+                                   "write docs/benchmarks.md (training/bench_accuracy.py).")
+    a.add_argument("--val", default=str(HERE / ".cache" / "ict_renders" / "val.npz"), help="collected val renders")
+    a.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clips")
+    a.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
     x = sub.add_parser("build", help="build the installable extension zips (dist/mimic-<version>-<platform>.zip)",
                        description="Validate blender_manifest.toml and build one extension zip per platform with "
@@ -197,7 +207,7 @@ def cmd_retarget(mimic, args) -> int:
         except RuntimeError as exc:
             raise InputError(f"cannot open {blend}: {str(exc).strip().splitlines()[-1]}") from None
     for _, name in pairs:                         # fail before minutes of tracking
-        api.prepare(name, args.mapping, args.head_bone)
+        api.prepare(name, args.mapping, args.head_bone, args.head_object)
     if args.video:
         tracks = api.track(args.video, estimator=args.estimator, fps=args.fps, progress=StderrProgress())
         if not tracks.tracks:
@@ -210,7 +220,8 @@ def cmd_retarget(mimic, args) -> int:
     for face, name in pairs:
         print(f"retargeting track {'main' if face is None else face} -> {name}", file=sys.stderr)
         rep = api.retarget(tracks, name, mapping=args.mapping, method=args.method, face=face, calibrate=calibrate,
-                           filter=args.filter, head_bone=args.head_bone, frame_offset=args.frame_offset,
+                           filter=args.filter, head_bone=args.head_bone, head_object=args.head_object,
+                           frame_offset=args.frame_offset,
                            reduce=args.reduce)
         print(f"  {name}: {len(rep['channels_keyed'])} channels, {rep['frames_keyed']} frames, "
               f"{rep['keys']} keys; unmatched: {len(rep['unmatched_channels'])} channels", file=sys.stderr)
@@ -236,6 +247,11 @@ def cmd_bench(mimic, args) -> int:
     return benchmark.main(args, (bake_bench.bake_benchmark, bake_bench.report))
 
 
+def cmd_bench_accuracy(mimic, args) -> int:
+    from training import bench_accuracy
+    return bench_accuracy.main(args)
+
+
 def cmd_build(mimic, args) -> int:
     from mimic.addon import packaging
     packaging.build(Path(args.out), source=Path(args.source_dir).resolve(), split=not args.no_split,
@@ -249,7 +265,8 @@ def main(argv: list[str] | None = None) -> int:
     from mimic.addon.errors import MimicError
 
     try:
-        return {"track": cmd_track, "retarget": cmd_retarget, "bench": cmd_bench, "build": cmd_build}[args.command](mimic, args)
+        return {"track": cmd_track, "retarget": cmd_retarget, "bench": cmd_bench, "bench-accuracy": cmd_bench_accuracy,
+                "build": cmd_build}[args.command](mimic, args)
     except MimicError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 SHAPE_KEY = "shape_key"   # a mesh shape key's value: name = key block name
 BONE = "bone"             # a pose-bone transform channel: name = bone, channel = e.g. "rotation_euler[2]"
 PROPERTY = "property"     # a custom property: name = property name, bone = owning pose bone or "" (object)
+OBJECT = "object"         # an object's own rotation channel (head pose onto an object): name = object
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,8 @@ class Control:
             return f"{self.object}:{self.name}"
         if self.kind == BONE:
             return f'{self.object}:pose.bones["{self.name}"].{self.channel}'
+        if self.kind == OBJECT:
+            return f"{self.object}:{self.channel}"
         owner = f'pose.bones["{self.bone}"]' if self.bone else ""
         return f'{self.object}:{owner}["{self.name}"]'
 

@@ -39,10 +39,11 @@ pose.py's Ry·Rx·Rz, which is negligible at facial-performance angles.
 """
 from __future__ import annotations
 
+import math
 import re
 
 from .arkit import ARKIT_52
-from .character import BONE, PROPERTY, SHAPE_KEY, Character, Control
+from .character import BONE, OBJECT, PROPERTY, SHAPE_KEY, Character, Control
 from .mapping import Mapping, MappingRow, bone_exists, resolve
 
 POSE_SOURCES: tuple[str, ...] = ("headYaw", "headPitch", "headRoll",
@@ -221,6 +222,13 @@ def auto_match(character: Character, sources=None) -> Mapping:
     right_eye, left_eye = character.eye_bones
     bones = {"head": character.head_bone, "L": left_eye, "R": right_eye}
     for source, (which, axis) in pose.items():
+        if which == "head" and character.head_object:
+            c = Control(OBJECT, character.head_object, character.head_object, channel=f"rotation_euler[{axis}]",
+                        minimum=-math.pi, maximum=math.pi)
+            mapping.controls[c.key] = c
+            mapping.rows.append(MappingRow(source, c.key, clamp_min=None, clamp_max=None))
+            used.add(source)
+            continue
         bone = bones[which]
         if not bone_exists(character, bone):
             continue

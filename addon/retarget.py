@@ -17,7 +17,7 @@ import numpy as np
 
 from . import calibration, filters, naming, posemath
 from .arkit import ARKIT_52
-from .character import BONE, Character, Control
+from .character import BONE, OBJECT, Character, Control
 from .errors import InputError, NoFaceError
 from .mapping import Mapping
 from .resample import to_scene_frames
@@ -115,23 +115,27 @@ class ArkitRetargeter(Retargeter):
             control = character.find(key)
             if control is None:
                 continue
-            if control.kind == BONE and control.channel.startswith("rotation_euler") and control.name in character.bone_rest:
+            if (control.kind in (BONE, OBJECT) and control.channel.startswith("rotation_euler")
+                    and control.name in character.bone_rest):
                 slot = _SLOT[int(control.channel[-2])]
-                rotations.setdefault(control.name, {})[slot] = col
+                rotations.setdefault((control.kind, control.object, control.name), {})[slot] = col
                 continue
             controls.append(control)
             columns.append(col)
-        for bone, parts in rotations.items():
+        for (kind, obj, name), parts in rotations.items():
             zero = np.zeros(len(coeffs))
             yaw, pitch, roll = (parts.get(k, zero) for k in ("yaw", "pitch", "roll"))
-            r = posemath.local_rotations(np.nan_to_num(yaw), np.nan_to_num(pitch), np.nan_to_num(roll),
-                                         character.bone_rest[bone])
-            path, vals = posemath.rotation_channels(r, character.rotation_modes.get(bone, "QUATERNION"))
+            finite = [np.nan_to_num(a) for a in (yaw, pitch, roll)]
+            rest = character.bone_rest[name]
+            if kind == BONE:     # a bone: the turn expressed in its own rest axes
+                r = posemath.local_rotations(*finite, rest)
+            else:                # an object: the turn applied on top of its current rotation
+                r = posemath.local_rotations(*finite) @ np.asarray(rest, float)
+            path, vals = posemath.rotation_channels(r, character.rotation_modes.get(name, "QUATERNION"))
             absent = ~np.isfinite(yaw) | ~np.isfinite(pitch) | ~np.isfinite(roll)
             vals[absent] = np.nan
-            obj = next(c.object for c in character.controls if c.name == bone and c.kind == BONE)
             for i in range(vals.shape[1]):
-                controls.append(Control(BONE, obj, bone, channel=f"{path}[{i}]", minimum=-np.inf, maximum=np.inf))
+                controls.append(Control(kind, obj, name, channel=f"{path}[{i}]", minimum=-np.inf, maximum=np.inf))
                 columns.append(vals[:, i])
         values_out = np.stack(columns, axis=1) if columns else np.zeros((len(coeffs), 0))
         return controls, values_out, report

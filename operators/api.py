@@ -43,7 +43,8 @@ def _object(target):
     return get_object(target) if isinstance(target, str) else target
 
 
-def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bone: str | None = None):
+def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bone: str | None = None,
+            head_object: str | None = None):
     """Describe ``target`` and resolve its mapping (a preset path, a Mapping, or auto-match by name).
 
     Raises ``InputError`` when the object is missing or nothing on it can be mapped, so callers can
@@ -53,7 +54,7 @@ def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bon
     from .scene_data import describe
 
     obj = _object(target)
-    character = describe(obj, head_bone=head_bone)
+    character = describe(obj, head_bone=head_bone, head_object=head_object)
     if mapping is not None and not isinstance(mapping, Mapping):
         mapping = load_preset(mapping, character)
     return obj, character, create_mapping(character, mapping)
@@ -61,14 +62,15 @@ def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bon
 
 def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | None = None, method: str = "arkit",
              face: int | None = None, calibrate: str | int = "none", filter: str = "oneeuro",
-             head_bone: str | None = None, frame_offset: float = 0.0, reduce: float | None = None,
+             head_bone: str | None = None, head_object: str | None = None, frame_offset: float = 0.0, reduce: float | None = None,
              expressiveness: dict | None = None, clip_name: str | None = None, scene=None,
              cancel: Callable[[], bool] | None = None) -> dict:
     """Bake one track onto one target object (a mesh with shape keys or an armature).
 
     ``mapping``: a ``Mapping``, a preset JSON path, or None to auto-match by name. ``face``: the
     track id (default: the longest track). ``calibrate``: "none", "auto" or a 0-based frame.
-    ``filter``: "oneeuro", "kalman" or "none". Keys go into a new Action named after the clip,
+    ``filter``: "oneeuro", "kalman" or "none". ``head_bone`` / ``head_object``: what head rotation
+    drives (default: a bone named like "Head" on an armature target; nothing on a mesh). Keys go into a new Action named after the clip,
     at the scene's frame rate starting at the scene's start frame plus ``frame_offset``.
     Returns the report (channels keyed, frames keyed, unmatched channels, frames with no face).
     """
@@ -77,7 +79,7 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
     from .scene_data import scene_fps
 
     scene = scene or bpy.context.scene
-    obj, character, mapping = prepare(target, mapping, head_bone)
+    obj, character, mapping = prepare(target, mapping, head_bone, head_object)
     options = RetargetOptions(method=method, calibrate=calibrate, filter=filter,
                               expressiveness=dict(expressiveness or {}), frame_offset=frame_offset,
                               start_frame=scene.frame_start)

@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..addon.character import BONE, SHAPE_KEY, Control
+from ..addon.character import BONE, OBJECT, SHAPE_KEY, Control
 from ..addon.keyreduce import reduce_keys
 from ..addon.retarget import TargetCurves
 
@@ -31,6 +31,9 @@ def fcurve_address(control: Control) -> tuple[bpy.types.ID, str, int, str]:
     if control.kind == BONE:
         m = _CHANNEL.match(control.channel)
         return obj, f'pose.bones["{control.name}"].{m.group(1)}', int(m.group(2)), control.name
+    if control.kind == OBJECT:
+        m = _CHANNEL.match(control.channel)
+        return obj, m.group(1), int(m.group(2)), "Object Transforms"
     if control.bone:
         return obj, f'pose.bones["{control.bone}"]["{control.name}"]', 0, control.bone
     return obj, f'["{control.name}"]', 0, "Properties"

@@ -8,7 +8,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ..addon.character import BONE, PROPERTY, SHAPE_KEY, Character, Control
+from ..addon.character import BONE, OBJECT, PROPERTY, SHAPE_KEY, Character, Control
 from ..addon.errors import InputError
 
 HEAD_BONE_NAMES = ("head", "Head", "HEAD", "DEF-head", "ORG-head", "head.x", "Head_M", "mixamorig:Head", "J_Bip_C_Head")
@@ -54,9 +54,11 @@ def _pick_bone(arm: bpy.types.Object, wanted: str | None, candidates) -> str:
     return ""
 
 
-def describe(obj: bpy.types.Object, head_bone: str | None = None) -> Character:
+def describe(obj: bpy.types.Object, head_bone: str | None = None, head_object: str | None = None) -> Character:
     """The ``Character`` for one target object: its shape keys, custom properties and, for an
-    armature, its pose bones' custom properties and the head / eye bones (named or auto-found)."""
+    armature, its pose bones' custom properties and the head / eye bones (named or auto-found).
+    ``head_object`` names an object (the target itself, a parent empty, ...) whose own rotation
+    head pose drives instead of a bone."""
     controls: list[Control] = []
     char = Character(obj.name)
     if obj.type == "MESH" and obj.data.shape_keys is not None:
@@ -80,7 +82,17 @@ def describe(obj: bpy.types.Object, head_bone: str | None = None) -> Character:
                 controls.append(Control(BONE, obj.name, name, channel=f"rotation_euler[{axis}]",
                                         minimum=-np.pi, maximum=np.pi))
     elif head_bone:
-        raise InputError(f"--head-bone needs an armature target; '{obj.name}' is a {obj.type.lower()}")
+        raise InputError(f"a head bone needs an armature target; '{obj.name}' is a {obj.type.lower()}")
+    if head_object:
+        head = get_object(head_object)
+        if head.rotation_mode == "AXIS_ANGLE":
+            raise InputError(f"object '{head.name}' uses axis-angle rotation; set it to quaternion or Euler")
+        char.head_object = head.name
+        char.bone_rest[head.name] = np.array(head.matrix_basis.to_3x3().normalized(), float)
+        char.rotation_modes[head.name] = head.rotation_mode
+        for axis in range(3):
+            controls.append(Control(OBJECT, head.name, head.name, channel=f"rotation_euler[{axis}]",
+                                    minimum=-np.pi, maximum=np.pi))
     char.controls = controls
     if not controls:
         raise InputError(f"target '{obj.name}' has no shape keys, custom properties or head bone to animate")

@@ -246,3 +246,16 @@ def test_docs_pipeline_example_runs(tmp_path, characters, media):
     report = json.loads((tmp_path / "out" / "obama.json").read_text())
     assert report["frames_keyed"] > 50 and "neutral_frame" in report
     assert (tmp_path / "out" / "obama.blend").exists()
+
+
+def test_head_rotation_onto_an_object(characters, obama_tracks):
+    open_blend(characters / "ict_head.blend")
+    bpy.context.scene.render.fps = 25
+    obj = bpy.data.objects["ict_head"]
+    obj.rotation_mode = "XYZ"
+    report = mimic.api.retarget(obama_tracks, "ict_head", head_object="ict_head")
+    eul = np.array([keys_of(fcurve(obj, "rotation_euler", i))[:, 1] for i in range(3)]).T
+    assert eul.shape == (55, 3) and any("rotation_euler" in k for k in report["channels_keyed"])
+    bpy.context.scene.frame_set(bpy.context.scene.frame_start + 20)
+    fwd = np.array(obj.matrix_world.to_3x3()) @ np.array([0.0, -1.0, 0.0])
+    assert fwd[0] < -0.1, fwd      # obama turns to his right: so does the character (towards -X)
