@@ -4,7 +4,7 @@
 operators live in ``*_ops.py`` and its settings in ``properties.py``. Submodules are imported
 on ``register()`` only, so ``mimic.api`` does not load the UI.
 """
-import importlib
+from .registration import register_modules
 
 # registration order: property groups first (the settings need the row and target groups)
 MODULES = ("properties", "track_ops", "io_ops", "target_ops", "mapping_ops", "calibrate_ops",
@@ -13,18 +13,11 @@ CLASSES: tuple = ()
 _unregister_classes = None
 
 
-def _modules():
-    return [importlib.import_module(f".{name}", __package__) for name in MODULES]
-
-
 def register():
-    import bpy
     global CLASSES, _unregister_classes
-    modules = _modules()
-    CLASSES = tuple(cls for m in modules for cls in m.CLASSES)
-    register_classes, _unregister_classes = bpy.utils.register_classes_factory(CLASSES)
-    register_classes()
-    modules[0].attach()
+    CLASSES, _unregister_classes = register_modules(__package__, MODULES)
+    from . import properties
+    properties.attach()
 
 
 def unregister():

@@ -9,7 +9,6 @@ runs the job modally with a progress bar. ``bl_options`` has UNDO, so one Ctrl+Z
 """
 import math
 import time
-import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -17,12 +16,13 @@ from bpy.props import IntProperty
 from bpy.types import Operator
 
 from ..addon import cliprange
-from ..addon.errors import InputError, MimicError
+from ..addon.errors import InputError
 from ..addon.progress import Progress
 from ..addon.retarget import TargetCurves, retarget as core_retarget
 from . import convert, state
 from .bake import BakeRecord, bake_steps
-from .progress_ui import ProgressDisplay, redraw_sidebar
+from .common import refuse, report_error, report_status, tracks_ready
+from .progress_ui import ProgressDisplay
 from .scene_data import describe, scene_fps
 
 STEP_SECONDS = 0.05      # baking time per modal timer tick
@@ -155,15 +155,6 @@ class BakeJob:
         return f"Baked '{self.clip}' — " + "; ".join(parts) + keys
 
 
-def _fail(op: Operator, exc: BaseException) -> set:
-    if isinstance(exc, MimicError):
-        op.report({'ERROR'}, str(exc))
-    else:
-        traceback.print_exception(exc)
-        op.report({'ERROR'}, f"Bake failed: {exc}")
-    return {'CANCELLED'}
-
-
 class MIMIC_OT_bake(Operator):
     """Retarget the tracked performance onto the targets and key it into new actions (Esc cancels)"""
     bl_idname = "mimic.bake"
@@ -175,34 +166,24 @@ class MIMIC_OT_bake(Operator):
 
     @classmethod
     def poll(cls, context):
-        s = getattr(context.scene, "mimic", None)
-        if s is None or not state.has_tracks(context.scene):
-            cls.poll_message_set("Track a clip (or import a Live Link CSV) first")
+        if not tracks_ready(cls, context, "Track a clip (or import a Live Link CSV) first"):
             return False
-        if not any(t.enabled and t.object is not None for t in s.targets):
-            cls.poll_message_set("Add a target object first")
-            return False
+        if not any(t.enabled and t.object is not None for t in context.scene.mimic.targets):
+            return refuse(cls, "Add a target object first")
         return True
-
-    def _done(self, context, job: BakeJob) -> set:
-        line = job.summary()
-        context.scene.mimic.status = line
-        self.report({'INFO'}, line)
-        redraw_sidebar(context)
-        return {'FINISHED'}
 
     def execute(self, context):
         try:
             job = BakeJob.from_scene(context.scene, self.target).run()
         except Exception as exc:
-            return _fail(self, exc)
-        return self._done(context, job)
+            return report_error(self, exc, "Bake failed")
+        return report_status(self, context, job.summary())
 
     def invoke(self, context, event):
         try:
             self.job = BakeJob.from_scene(context.scene, self.target)
         except Exception as exc:
-            return _fail(self, exc)
+            return report_error(self, exc, "Bake failed")
         self.display = ProgressDisplay(context, f"Baking {self.job.clip}")
         context.window_manager.modal_handler_add(self)
         return {'RUNNING_MODAL'}
@@ -218,11 +199,11 @@ class MIMIC_OT_bake(Operator):
                 finished = self.job.step()
             except Exception as exc:
                 self.display.end(context)
-                return _fail(self, exc)
+                return report_error(self, exc, "Bake failed")
             self.display.update(context, self.job.progress())
             if finished:
                 self.display.end(context)
-                return self._done(context, self.job)
+                return report_status(self, context, self.job.summary())
             return {'RUNNING_MODAL'}
         return {'PASS_THROUGH'} if event.type in NAVIGATION else {'RUNNING_MODAL'}
 

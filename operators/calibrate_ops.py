@@ -14,7 +14,8 @@ from bpy.types import Operator
 from ..addon import calibration, cliprange
 from ..addon.errors import InputError, MimicError
 from . import state
-from .properties import active_target
+from .common import refuse, report_error, report_status, tracks_ready
+from .properties import active_track_id
 from .scene_data import scene_fps
 
 
@@ -22,8 +23,7 @@ def neutral_frame(scene) -> tuple[int, int]:
     """(clip frame, track id) of the neutral frame the settings ask for."""
     s = scene.mimic
     tracks = state.current_tracks(scene)
-    item = active_target(scene)
-    track = state.track_for(tracks, item.track_id if item is not None else -1)
+    track = state.track_for(tracks, active_track_id(scene))
     dense = tracks.dense(track)
     if s.calibration_mode == "AUTO":
         return calibration.auto_neutral_frame(dense["coefficients"], dense["present"]), track.id
@@ -57,13 +57,10 @@ class MIMIC_OT_calibrate(Operator):
 
     @classmethod
     def poll(cls, context):
-        s = getattr(context.scene, "mimic", None)
-        if s is None or not state.has_tracks(context.scene):
-            cls.poll_message_set("Track a clip first")
+        if not tracks_ready(cls, context):
             return False
-        if s.calibration_mode == "NONE":
-            cls.poll_message_set("Calibration is off: choose Auto or Frame")
-            return False
+        if context.scene.mimic.calibration_mode == "NONE":
+            return refuse(cls, "Calibration is off: choose Auto or Frame")
         return True
 
     def execute(self, context):
@@ -73,8 +70,7 @@ class MIMIC_OT_calibrate(Operator):
             frame, track_id = neutral_frame(scene)
             at = scene_frame_of(scene, frame)
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         s.calibration_frame = frame
         how = "most neutral frame" if s.calibration_mode == "AUTO" else "chosen frame"
         line = f"Neutral frame: clip frame {frame} ({how} of track {track_id})"
@@ -84,9 +80,7 @@ class MIMIC_OT_calibrate(Operator):
                 scene.frame_set(at)
         else:
             line += " (outside the baked range)"
-        s.status = line
-        self.report({'INFO'}, line)
-        return {'FINISHED'}
+        return report_status(self, context, line)
 
 
 CLASSES = (MIMIC_OT_calibrate,)

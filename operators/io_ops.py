@@ -13,7 +13,8 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 from ..addon import livelink
 from ..addon.errors import MimicError
 from . import api, state
-from .progress_ui import redraw_sidebar
+from .common import NeedsTracks, chosen_file, report_error, report_status
+from .properties import active_track_id
 
 
 class MIMIC_OT_import_livelink_csv(Operator, ImportHelper):
@@ -28,25 +29,19 @@ class MIMIC_OT_import_livelink_csv(Operator, ImportHelper):
                        description="Frame rate of the take (0: read it from the timecodes)")
 
     def execute(self, context):
-        path = self.filepath
         try:
+            path = chosen_file(self)
             tracks = api.load_tracks(path, fps=self.fps or None)
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         name = Path(path).name
         if not tracks.tracks:
-            self.report({'ERROR'}, f"'{name}' has no frame with face values ({tracks.frame_count} rows)")
-            return {'CANCELLED'}
+            return report_error(self, f"'{name}' has no frame with face values ({tracks.frame_count} rows)")
         state.remember(context.scene, tracks, saved_path=path, key=state.key_for(path))
-        line = f"Imported {tracks.frame_count} frames at {tracks.fps:g} fps from '{name}'"
-        context.scene.mimic.status = line
-        self.report({'INFO'}, line)
-        redraw_sidebar(context)
-        return {'FINISHED'}
+        return report_status(self, context, f"Imported {tracks.frame_count} frames at {tracks.fps:g} fps from '{name}'")
 
 
-class MIMIC_OT_export_livelink_csv(Operator, ExportHelper):
+class MIMIC_OT_export_livelink_csv(NeedsTracks, Operator, ExportHelper):
     """Write one tracked face as a Live Link Face CSV"""
     bl_idname = "mimic.export_livelink_csv"
     bl_label = "Export Live Link CSV"
@@ -57,13 +52,6 @@ class MIMIC_OT_export_livelink_csv(Operator, ExportHelper):
     track: IntProperty(name="Track", default=-1, min=-1,
                        description="Tracked face to write (-1: the active target's, else the main face)")
 
-    @classmethod
-    def poll(cls, context):
-        if not state.has_tracks(context.scene):
-            cls.poll_message_set("Track a clip first")
-            return False
-        return True
-
     def invoke(self, context, event):
         if not self.filepath:
             source = Path(context.scene.mimic.tracked.source)
@@ -71,19 +59,14 @@ class MIMIC_OT_export_livelink_csv(Operator, ExportHelper):
         return ExportHelper.invoke(self, context, event)
 
     def execute(self, context):
-        from .properties import active_target
         try:
             tracks = state.current_tracks(context.scene)
-            track_id = self.track
-            if track_id < 0:
-                item = active_target(context.scene)
-                track_id = item.track_id if item is not None else -1
-            track = state.track_for(tracks, track_id)
-            livelink.write_track_csv(self.filepath, tracks.fps, tracks.dense(track))
+            track = state.track_for(tracks, self.track if self.track >= 0 else active_track_id(context.scene))
+            path = chosen_file(self)
+            livelink.write_track_csv(path, tracks.fps, tracks.dense(track))
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
-        self.report({'INFO'}, f"Wrote track {track.id} ({tracks.frame_count} frames) to '{Path(self.filepath).name}'")
+            return report_error(self, exc)
+        self.report({'INFO'}, f"Wrote track {track.id} ({tracks.frame_count} frames) to '{Path(path).name}'")
         return {'FINISHED'}
 
 

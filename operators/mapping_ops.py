@@ -15,6 +15,7 @@ from ..addon.errors import InputError, MimicError
 from ..addon.mapping import Mapping
 from ..addon.naming import auto_match
 from . import convert
+from .common import NeedsTarget, chosen_file, refuse, report_error, report_status, target_ready
 from .properties import active_target
 from .scene_data import describe
 
@@ -41,36 +42,21 @@ def _target_object(context):
     return item, item.object
 
 
-def _has_target(cls, context) -> bool:
-    item = active_target(context.scene)
-    if item is None or item.object is None:
-        cls.poll_message_set("Add a target object first")
-        return False
-    return True
-
-
-class MIMIC_OT_automap(Operator):
+class MIMIC_OT_automap(NeedsTarget, Operator):
     """Match the tracked channels to the active target's controls by name (replaces its rows)"""
     bl_idname = "mimic.automap"
     bl_label = "Auto-match"
     bl_options = {'REGISTER', 'UNDO'}
-
-    @classmethod
-    def poll(cls, context):
-        return _has_target(cls, context)
 
     def execute(self, context):
         try:
             item, obj = _target_object(context)
             mapping = auto_match(describe(obj, head_bone=item.head_bone or None))
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         convert.rows_from_mapping(item, mapping)
-        line = f"{obj.name}: {summary(mapping, obj.name)}"
-        context.scene.mimic.status = line
-        self.report({'INFO'} if mapping.targets() else {'WARNING'}, line)
-        return {'FINISHED'}
+        return report_status(self, context, f"{obj.name}: {summary(mapping, obj.name)}",
+                             'INFO' if mapping.targets() else 'WARNING')
 
 
 class MIMIC_OT_mapping_preset_save(Operator, ExportHelper):
@@ -84,11 +70,10 @@ class MIMIC_OT_mapping_preset_save(Operator, ExportHelper):
 
     @classmethod
     def poll(cls, context):
-        if not _has_target(cls, context):
+        if not target_ready(cls, context):
             return False
         if not len(active_target(context.scene).rows):
-            cls.poll_message_set("The target has no mapping rows yet (click Auto-match)")
-            return False
+            return refuse(cls, "The target has no mapping rows yet (click Auto-match)")
         return True
 
     def invoke(self, context, event):
@@ -103,15 +88,14 @@ class MIMIC_OT_mapping_preset_save(Operator, ExportHelper):
             mapping = convert.mapping_from_rows(item, character)
             if mapping is None:
                 raise InputError(f"'{obj.name}' has no mapping rows to save")
-            path = mapping.save_preset(self.filepath)
+            path = mapping.save_preset(chosen_file(self))
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         self.report({'INFO'}, f"Saved {len(mapping.rows)} rows to '{Path(path).name}'")
         return {'FINISHED'}
 
 
-class MIMIC_OT_mapping_preset_load(Operator, ImportHelper):
+class MIMIC_OT_mapping_preset_load(NeedsTarget, Operator, ImportHelper):
     """Load a mapping preset onto the active target (replaces its rows)"""
     bl_idname = "mimic.mapping_preset_load"
     bl_label = "Load Mapping Preset"
@@ -120,35 +104,25 @@ class MIMIC_OT_mapping_preset_load(Operator, ImportHelper):
     filename_ext = ".json"
     filter_glob: StringProperty(default="*.json", options={'HIDDEN'})
 
-    @classmethod
-    def poll(cls, context):
-        return _has_target(cls, context)
-
     def execute(self, context):
         try:
             item, obj = _target_object(context)
-            mapping = Mapping.load_preset(self.filepath, describe(obj, head_bone=item.head_bone or None))
+            path = chosen_file(self)
+            mapping = Mapping.load_preset(path, describe(obj, head_bone=item.head_bone or None))
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         convert.rows_from_mapping(item, mapping)
         missing = mapping.unmatched_targets
-        line = (f"{obj.name}: loaded {len(mapping.rows)} rows from '{Path(self.filepath).name}'"
+        line = (f"{obj.name}: loaded {len(mapping.rows)} rows from '{Path(path).name}'"
                 + (f"; not on this object: {_names(missing, obj.name)}" if missing else ""))
-        context.scene.mimic.status = line
-        self.report({'WARNING'} if missing or not mapping.rows else {'INFO'}, line)
-        return {'FINISHED'}
+        return report_status(self, context, line, 'WARNING' if missing or not mapping.rows else 'INFO')
 
 
-class MIMIC_OT_mapping_row_add(Operator):
+class MIMIC_OT_mapping_row_add(NeedsTarget, Operator):
     """Add a mapping row to the active target"""
     bl_idname = "mimic.mapping_row_add"
     bl_label = "Add Row"
     bl_options = {'REGISTER', 'UNDO'}
-
-    @classmethod
-    def poll(cls, context):
-        return _has_target(cls, context)
 
     def execute(self, context):
         item = active_target(context.scene)

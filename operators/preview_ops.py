@@ -12,6 +12,7 @@ from bpy.types import Operator
 from ..addon import cliprange, preview
 from ..addon.errors import InputError, MimicError
 from . import state
+from .common import NeedsTracks, report_error
 from .scene_data import scene_fps
 
 IMAGE_NAME = "Mimic Preview"
@@ -68,25 +69,17 @@ def render_preview(scene) -> tuple[bpy.types.Image, int, int]:
     return img, index, faces
 
 
-class MIMIC_OT_preview_frame(Operator):
+class MIMIC_OT_preview_frame(NeedsTracks, Operator):
     """Show the source frame under the playhead with the tracked landmarks (image "Mimic Preview")"""
     bl_idname = "mimic.preview_frame"
     bl_label = "Preview Frame"
     bl_options = {'REGISTER'}
 
-    @classmethod
-    def poll(cls, context):
-        if not state.has_tracks(context.scene):
-            cls.poll_message_set("Track a clip first")
-            return False
-        return True
-
     def execute(self, context):
         try:
             img, index, faces = render_preview(context.scene)
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         where = "" if show_in_image_editors(context, img) else f"; open an Image Editor to see '{IMAGE_NAME}'"
         self.report({'INFO'} if faces else {'WARNING'},
                     f"Clip frame {index}: {faces} face{'s' if faces != 1 else ''} tracked{where}")

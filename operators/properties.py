@@ -168,3 +168,9 @@ def active_target(scene=None):
     if 0 <= s.active_target < len(s.targets):
         return s.targets[s.active_target]
     return None
+
+
+def active_track_id(scene=None) -> int:
+    """The track the active target follows (-1, the main face, when there is no target)."""
+    item = active_target(scene)
+    return item.track_id if item is not None else -1

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 from bpy.types import Operator
 
+from .common import refuse
 from .properties import active_target
 
 TARGET_TYPES = {"MESH", "ARMATURE"}
@@ -17,8 +18,7 @@ class MIMIC_OT_target_add(Operator):
     @classmethod
     def poll(cls, context):
         if not any(o.type in TARGET_TYPES for o in getattr(context, "selected_objects", None) or ()):
-            cls.poll_message_set("Select a mesh with shape keys or an armature")
-            return False
+            return refuse(cls, "Select a mesh with shape keys or an armature")
         return True
 
     def execute(self, context):

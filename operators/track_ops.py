@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import os
 import threading
-import traceback
 from pathlib import Path
 
 import bpy
@@ -22,7 +21,8 @@ from ..addon.errors import InputError, MimicError, OutputError
 from ..addon.progress import Cancelled, Progress
 from ..addon.video import IMAGE_EXTENSIONS
 from . import api, state
-from .progress_ui import ProgressDisplay, redraw_sidebar
+from .common import refuse, report_error, report_status
+from .progress_ui import ProgressDisplay
 
 _RUNNING: list["TrackJob"] = []      # the job of the running modal operator (at most one)
 
@@ -89,6 +89,12 @@ def cancel_running() -> None:
     _RUNNING.clear()
 
 
+def is_image_source(path: str) -> bool:
+    """``path`` (Blender's ``//`` allowed) is an image-sequence folder or an image, not a video."""
+    p = bpy.path.abspath(path) if path else ""
+    return bool(p) and (os.path.isdir(p) or Path(p).suffix.lower() in IMAGE_EXTENSIONS)
+
+
 def make_job(scene) -> TrackJob:
     """A job for the scene's source, checked enough to fail at once on a missing path."""
     s = scene.mimic
@@ -97,8 +103,7 @@ def make_job(scene) -> TrackJob:
     path = bpy.path.abspath(s.source_path)
     if not os.path.exists(path):
         raise InputError(f"Input not found: '{path}' does not exist")
-    is_images = os.path.isdir(path) or Path(path).suffix.lower() in IMAGE_EXTENSIONS
-    return TrackJob(path, estimator=s.estimator or None, fps=float(s.sequence_fps) if is_images else None,
+    return TrackJob(path, estimator=s.estimator or None, fps=float(s.sequence_fps) if is_image_source(path) else None,
                     save_to=state.tracks_file_for(path))
 
 
@@ -108,28 +113,19 @@ def finish(op: Operator, context, job: TrackJob) -> set:
     if isinstance(job.error, Cancelled) or job.cancelled:
         op.report({'INFO'}, f"Tracking of '{name}' cancelled; nothing was changed")
         return {'CANCELLED'}
-    if isinstance(job.error, MimicError):
-        op.report({'ERROR'}, str(job.error))
-        return {'CANCELLED'}
     if job.error is not None:
-        traceback.print_exception(job.error)
-        op.report({'ERROR'}, f"Tracking '{name}' failed: {job.error}")
-        return {'CANCELLED'}
+        return report_error(op, job.error, f"Tracking '{name}' failed")
     tracks = job.tracks
     if not tracks.tracks:
-        op.report({'ERROR'}, f"No face found in '{name}' ({tracks.frame_count} frames): "
-                  "check that the face is visible and not too small")
-        return {'CANCELLED'}
+        return report_error(op, f"No face found in '{name}' ({tracks.frame_count} frames): "
+                            "check that the face is visible and not too small")
     state.remember(context.scene, tracks, job.saved, key=state.key_for(job.path))
     rate = f", {job.progress.rate:.0f} frames/s" if job.progress is not None else ""
-    line = (f"Tracked {tracks.frame_count} frames of '{name}': {len(tracks.tracks)} "
-            f"face{'s' if len(tracks.tracks) != 1 else ''}{rate}")
-    context.scene.mimic.status = line
-    op.report({'INFO'}, line)
+    result = report_status(op, context, f"Tracked {tracks.frame_count} frames of '{name}': {len(tracks.tracks)} "
+                           f"face{'s' if len(tracks.tracks) != 1 else ''}{rate}")
     if job.save_error:
         op.report({'WARNING'}, f"{job.save_error} (the tracks are kept for this session only)")
-    redraw_sidebar(context)
-    return {'FINISHED'}
+    return result
 
 
 class MIMIC_OT_track(Operator):
@@ -142,19 +138,16 @@ class MIMIC_OT_track(Operator):
     def poll(cls, context):
         s = getattr(context.scene, "mimic", None)
         if s is None or not s.source_path:
-            cls.poll_message_set("Choose a video file or an image-sequence folder first")
-            return False
+            return refuse(cls, "Choose a video file or an image-sequence folder first")
         if _RUNNING:
-            cls.poll_message_set("Tracking is already running")
-            return False
+            return refuse(cls, "Tracking is already running")
         return True
 
     def execute(self, context):
         try:
             job = make_job(context.scene)
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         job.run()
         return finish(self, context, job)
 
@@ -162,8 +155,7 @@ class MIMIC_OT_track(Operator):
         try:
             self.job = make_job(context.scene)
         except MimicError as exc:
-            self.report({'ERROR'}, str(exc))
-            return {'CANCELLED'}
+            return report_error(self, exc)
         self.job.start()
         _RUNNING.append(self.job)
         self.display = ProgressDisplay(context, f"Tracking {Path(self.job.path).name}")

@@ -2,7 +2,7 @@
 
 Submodules are imported on ``register()`` only (they need bpy).
 """
-import importlib
+from ..operators.registration import register_modules
 
 MODULES = ("lists", "sidebar")
 CLASSES: tuple = ()
@@ -10,11 +10,8 @@ _unregister_classes = None
 
 
 def register():
-    import bpy
     global CLASSES, _unregister_classes
-    CLASSES = tuple(cls for name in MODULES for cls in importlib.import_module(f".{name}", __package__).CLASSES)
-    register_classes, _unregister_classes = bpy.utils.register_classes_factory(CLASSES)
-    register_classes()
+    CLASSES, _unregister_classes = register_modules(__package__, MODULES)
 
 
 def unregister():

@@ -4,15 +4,14 @@ The panels follow the workflow top to bottom and only draw settings; every actio
 (``operators/*_ops.py``), whose poll greys its button out while the step cannot run yet (Bake
 without tracks or targets, Export without tracks, ...) and explains why in the tooltip.
 """
-import os
 from pathlib import Path
 
 from bpy.types import Panel
 
-from ..addon.video import IMAGE_EXTENSIONS
 from ..operators import state
 from ..operators.convert import short_name
 from ..operators.properties import REGIONS, active_target
+from ..operators.track_ops import is_image_source
 
 LISTED = 8
 
@@ -27,10 +26,20 @@ class _MimicPanel:
         return getattr(context.scene, "mimic", None) is not None
 
 
-def _is_sequence(path: str) -> bool:
-    import bpy
-    p = bpy.path.abspath(path) if path else ""
-    return bool(p) and (os.path.isdir(p) or Path(p).suffix.lower() in IMAGE_EXTENSIONS)
+def _property_split(layout):
+    """``layout`` with labels left of the values (and no keyframe dots), as Blender's own panels."""
+    layout.use_property_split = True
+    layout.use_property_decorate = False
+    return layout
+
+
+def _switched(layout, data, switch: str, heading: str, text: str = ""):
+    """A heading with ``data``'s checkbox ``switch``; returns the column below it, greyed out while off."""
+    col = layout.column(heading=heading)
+    col.prop(data, switch, text=text)
+    sub = col.column(align=True)
+    sub.active = getattr(data, switch)
+    return sub
 
 
 def _names(items, obj_name: str) -> str:
@@ -45,12 +54,10 @@ class MIMIC_PT_source(_MimicPanel, Panel):
 
     def draw(self, context):
         s = context.scene.mimic
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = _property_split(self.layout)
         layout.prop(s, "source_path", text="Clip")
         row = layout.row()
-        row.active = _is_sequence(s.source_path)
+        row.active = is_image_source(s.source_path)
         row.prop(s, "sequence_fps")
         layout.prop(s, "estimator")
         layout.operator("mimic.track", icon="TRACKING")
@@ -69,10 +76,7 @@ class MIMIC_PT_source(_MimicPanel, Panel):
             col.label(text=f"{t.frames} frames at {t.fps:g} fps, {faces}")
             if not state.has_tracks(context.scene):
                 col.label(text="Tracks file missing: track again", icon="ERROR")
-        col = layout.column(heading="Bake Range")
-        col.prop(s, "use_range", text="Part of the Clip")
-        sub = col.column(align=True)
-        sub.active = s.use_range
+        sub = _switched(layout, s, "use_range", "Bake Range", text="Part of the Clip")
         sub.prop(s, "range_start")
         sub.prop(s, "range_end")
         layout.operator("mimic.preview_frame", icon="IMAGE_DATA")
@@ -94,8 +98,7 @@ class MIMIC_PT_targets(_MimicPanel, Panel):
         if item is None:
             layout.label(text="Select a character's mesh or armature and click +", icon="INFO")
             return
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        _property_split(layout)
         layout.prop(item, "object")
         layout.prop(item, "track_id", text="Face")
         if item.object is not None and item.object.type == "ARMATURE":
@@ -128,10 +131,7 @@ class MIMIC_PT_mapping(_MimicPanel, Panel):
         col.operator("mimic.mapping_row_remove", text="", icon="REMOVE")
         if 0 <= item.active_row < len(item.rows):
             r = item.rows[item.active_row]
-            box = layout.box()
-            col = box.column()
-            col.use_property_split = True
-            col.use_property_decorate = False
+            col = _property_split(layout.box().column())
             col.prop(r, "source")
             col.prop(r, "target")
             col.prop(r, "gain")
@@ -179,15 +179,9 @@ class MIMIC_PT_filter(_MimicPanel, Panel):
 
     def draw(self, context):
         s = context.scene.mimic
-        layout = self.layout
-        layout.use_property_split = True
-        layout.use_property_decorate = False
+        layout = _property_split(self.layout)
         layout.prop(s, "filter")
-        col = layout.column(heading="Reduce Keys")
-        col.prop(s, "use_reduce", text="")
-        sub = col.column()
-        sub.active = s.use_reduce
-        sub.prop(s, "reduce_tolerance")
+        _switched(layout, s, "use_reduce", "Reduce Keys").prop(s, "reduce_tolerance")
 
 
 class MIMIC_PT_bake(_MimicPanel, Panel):
@@ -197,9 +191,7 @@ class MIMIC_PT_bake(_MimicPanel, Panel):
     def draw(self, context):
         s = context.scene.mimic
         layout = self.layout
-        col = layout.column()
-        col.use_property_split = True
-        col.use_property_decorate = False
+        col = _property_split(layout.column())
         if len(s.bl_rna.properties["method"].enum_items) > 1:
             col.prop(s, "method")
         col.prop(s, "frame_offset")

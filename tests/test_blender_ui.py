@@ -1,5 +1,6 @@
 """The sidebar UI in real bpy: registration, panels, targets, auto-match, presets, bake (execute,
-modal steps, cancel, undo), calibration, preview, Live Link CSV round trip, tracking errors.
+modal steps, cancel, undo), calibration, preview, Live Link CSV round trip, file operators given
+no file, tracking errors.
 
 Synthetic tracks only (built with numpy and put in the operators' cache); real-media
 retargeting is tested in test_retarget_blender.py.
@@ -366,6 +367,20 @@ def test_livelink_csv_export_import(scene, tmp_path):
     assert (t.kind, t.frames, t.faces) == ("livelink", N, 1)
     tracks = state.current_tracks(scene)
     np.testing.assert_allclose(tracks.tracks[0].coefficients[:, INDEX["jawOpen"]], np.linspace(0, 1, N), atol=1e-4)
+
+
+def test_file_operators_say_plainly_that_no_file_was_chosen(scene, tmp_path):
+    ready_to_bake(scene)
+    bpy.ops.mimic.automap()
+    status = scene.mimic.status
+    for op, ext in ((bpy.ops.mimic.import_livelink_csv, "csv"), (bpy.ops.mimic.export_livelink_csv, "csv"),
+                    (bpy.ops.mimic.mapping_preset_load, "json"), (bpy.ops.mimic.mapping_preset_save, "json")):
+        for empty in ("", str(tmp_path) + "/"):             # the file browser's folder when no name was typed
+            with pytest.raises(RuntimeError, match=rf"no file chosen: choose a \.{ext} file"):
+                op(filepath=empty)
+        with pytest.raises(RuntimeError, match=rf"no file chosen \('.*' is a folder\): choose a \.{ext} file"):
+            op(filepath=str(tmp_path))
+    assert list(tmp_path.iterdir()) == [] and scene.mimic.status == status
 
 
 def test_track_missing_file_reports_and_changes_nothing(scene, tmp_path):

@@ -185,6 +185,16 @@ class Projector(torch.nn.Module):
         return torch.stack([(cs * qx + sn * qy) / sc, (-sn * qx + cs * qy) / sc], -1)
 
 
+def align(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
+    """``p`` (N, L, 2) scaled and shifted (least squares, per sample) onto ``q``: the face's absolute
+    size is not observable from one image (ICT's first identity mode is mostly size), so the
+    landmark loss compares shapes."""
+    mp, mq = p.mean(1, keepdim=True), q.mean(1, keepdim=True)
+    p0, q0 = p - mp, q - mq
+    s = (p0 * q0).sum((1, 2), keepdim=True) / ((p0 * p0).sum((1, 2), keepdim=True) + 1e-9)
+    return s * p0 + mq
+
+
 def param_weight(epoch: float, tau: float, floor: float) -> float:
     return float(floor + (1 - floor) * np.exp(-epoch / tau))
 
@@ -218,7 +228,7 @@ class Trainer:
         l_expr = (expr - b["expression"]).abs().mean()
         l_rot = (rot - b["rotation"]).abs().mean()
         l_id = (ident - b["identity"]).abs().mean()
-        xy = self.proj(expr, ident, rot, b)
+        xy = align(self.proj(expr, ident, rot, b), b["target"])
         l_lm = ((xy - b["target"]).abs().sum(-1) * b["cm"][:, None]).mean()
         total = w_param * (l_expr + a.w_rot * l_rot + a.w_id * l_id) + a.w_lm * l_lm
         return total, {k_: float(v.detach()) for k_, v in (("expr", l_expr), ("rot", l_rot), ("id", l_id), ("lm", l_lm))}
@@ -448,8 +458,8 @@ def parse(argv=None):
     ap.add_argument("--tau", type=float, default=10.0)
     ap.add_argument("--param-floor", type=float, default=0.3)
     ap.add_argument("--w-rot", type=float, default=2.0)
-    ap.add_argument("--w-id", type=float, default=0.05)
-    ap.add_argument("--w-lm", type=float, default=2.0)
+    ap.add_argument("--w-id", type=float, default=0.3)
+    ap.add_argument("--w-lm", type=float, default=0.5)
     ap.add_argument("--width-global", type=int, default=256)
     ap.add_argument("--width-region", type=int, default=160)
     ap.add_argument("--threads", type=int, default=1)
