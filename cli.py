@@ -248,7 +248,11 @@ def cmd_bench(mimic, args) -> int:
 
 
 def cmd_bench_accuracy(mimic, args) -> int:
-    from training import bench_accuracy
+    from mimic.addon.errors import InputError
+    try:
+        from training import bench_accuracy
+    except ImportError as exc:          # the installed extension ships no training/ folder
+        raise InputError(f"bench-accuracy needs the development checkout ({exc})") from None
     return bench_accuracy.main(args)
 
 

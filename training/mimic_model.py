@@ -15,7 +15,11 @@ in the graph).
 
 Outputs:
 
-- ``expression`` (N, 53) ICT weights in ``ict_model.EXPRESSIONS`` order, sigmoid in [0, 1];
+- ``expression`` (N, 53) ICT weights in ``ict_model.EXPRESSIONS`` order, clipped to [0, 1]. The
+  heads are linear while training and clipped when reading: with a sigmoid, the L1 loss on sparse
+  targets (most weights are 0 in most frames) drives every logit far negative, where the sigmoid's
+  gradient vanishes and the channel never recovers when it is active (measured: every channel
+  collapsed to 0 within one epoch); an unbounded output trained with L1 settles at 0 instead;
 - ``rotation`` (N, 3, 3) the head rotation *in the de-rolled frame* (``R' = Rz(theta) R``, camera
   space as ``ict_params``), from a 6-D output (two columns, Gram-Schmidt);
 - ``identity`` (N, K) the first ``K`` ICT identity weights (N(0, 1) modes).
@@ -32,7 +36,9 @@ Design (multi-scale, multi-task, after the seed thesis ch. 3):
 - a *fine* branch has one sub-network per region (right eye + iris, left eye + iris, brows +
   forehead, mouth + jaw, nose + cheeks), each seeing all its landmarks plus the global context;
 - each region's expression head outputs that region's channels from its own features and a
-  shared mix of all regions (cheek raise and smile, for example, read each other's regions).
+  shared mix of all regions (cheek raise and smile, for example, read each other's regions);
+- the identity head reads the global features and that mix (the shape of the eyes and mouth
+  tells the identity apart; from the coarse subset alone it learnt markedly slower).
 """
 from __future__ import annotations
 
@@ -124,7 +130,7 @@ class MimicNet(nn.Module):
         n_coarse = len(regions["coarse"])
         self.glob = _mlp([3 * n_coarse + k_identity + 1, width_global, width_global, width_global])
         self.pose_head = nn.Linear(width_global, 6)
-        self.id_head = nn.Sequential(nn.Linear(width_global, width_global), nn.GELU(),
+        self.id_head = nn.Sequential(nn.Linear(width_global + mix, width_global), nn.GELU(),
                                      nn.Linear(width_global, k_identity))
         self.ctx = nn.Sequential(nn.Linear(width_global, context), nn.GELU())
         self.fine = nn.ModuleDict({r: _mlp([3 * len(regions[r]) + context, width_region, width_region, width_region])
@@ -153,13 +159,15 @@ class MimicNet(nn.Module):
         coarse = z.index_select(1, self.coarse_ids).reshape(n, -1)
         g = self.glob(torch.cat([coarse, identity_hint * hint_on, hint_on], 1))
         rot = rotation_from_6d(self.pose_head(g))
-        identity = self.id_head(g)
         c = self.ctx(g)
         feats = [self.fine[r](torch.cat([z.index_select(1, getattr(self, f"ids_{r}")).reshape(n, -1), c], 1))
                  for r in REGION_NAMES]
         m = self.mix(torch.cat(feats + [c], 1))
+        identity = self.id_head(torch.cat([g, m], 1))
         logits = torch.cat([self.heads[r](torch.cat([f, m], 1)) for r, f in zip(REGION_NAMES, feats)], 1)
-        expression = torch.sigmoid(logits.index_select(1, self.unpermute))
+        expression = logits.index_select(1, self.unpermute)
+        if not self.training:      # trained unbounded (see the module doc), read clipped to [0, 1]
+            expression = expression.clamp(0.0, 1.0)
         return expression, rot, identity
 
 
