@@ -214,6 +214,7 @@ def test_generator_shapes_and_determinism(generator):
         np.testing.assert_array_equal(a[k], b[k])
     assert not np.array_equal(a["landmarks"], c["landmarks"])
     assert np.isfinite(a["landmarks"]).all()
+    np.testing.assert_allclose(a["landmarks"][:, :468, 2].mean(1), 0.0, atol=1e-3)
     assert (np.abs(a["rotation"]) <= np.radians([45, 25, 15]) + 1e-6).all()
 
 
@@ -226,6 +227,9 @@ def test_generator_yaw_moves_nose_right(generator):
     lm = generator.clean(params)["landmarks"]
     nose, eyes = lm[:, 1, 0], lm[:, [33, 263], 0].mean(1)
     assert nose[1] - eyes[1] > 5 and nose[0] - eyes[0] < -5
+    # the landmark model's z: zero mean over the 468 mesh points, smaller = nearer (nose tip vs cheek contour)
+    np.testing.assert_allclose(lm[:, :468, 2].mean(1), 0.0, atol=1e-6)
+    assert (lm[:, 1, 2] < lm[:, [234, 454], 2].min(1) - 5).all()
 
 
 def test_generator_noise_matches_scale(generator):

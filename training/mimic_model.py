@@ -1,17 +1,13 @@
 """The Mimic expression network: 478 observed landmarks -> ICT expression, head rotation, identity.
 
 Input (``normalise`` in ``addon/estimators/mimic.py``, shared by training and the estimator): the
-landmark model's 478 points (image px, its z scaled like x) with translation, scale and in-plane
-rotation removed using ``RIGID`` (54 landmarks that no ICT expression moves by more than 2 mm):
-
-    c = mean of the rigid points (x, y, z)
-    theta = image angle of (mean of the subject's-left rigid points - mean of the right ones)
-    s = RMS 3-D distance of the rigid points from c
-    x = Rot(-theta) (p_xy - c_xy) / s,  z = (p_z - c_z) / s
-
-so the eye line is horizontal and the face has unit size whatever the camera and roll. The
-network then standardises each coordinate with constants measured on the training data (stored
-in the graph).
+landmark model's 478 points (image px, its z scaled like x) *frontalised*: a 3-D similarity
+(Umeyama) maps the ICT neutral face at ``RIGID`` (54 landmarks that no ICT expression moves by
+more than 2 mm) onto the observed rigid landmarks, ``p = s R_fit ref + t``, and is undone for all
+478 points, so the network sees the face in the head frame (cm, frontal) whatever the camera,
+distance and head pose; what is left of the pose is the fit's error (a few degrees: perspective,
+the actor's shape, depth noise). The network then standardises each coordinate with constants
+measured on the training data (stored in the graph).
 
 Outputs:
 
@@ -20,8 +16,9 @@ Outputs:
   targets (most weights are 0 in most frames) drives every logit far negative, where the sigmoid's
   gradient vanishes and the channel never recovers when it is active (measured: every channel
   collapsed to 0 within one epoch); an unbounded output trained with L1 settles at 0 instead;
-- ``rotation`` (N, 3, 3) the head rotation *in the de-rolled frame* (``R' = Rz(theta) R``, camera
-  space as ``ict_params``), from a 6-D output (two columns, Gram-Schmidt);
+- ``rotation`` (N, 3, 3) the correction of the fitted rotation: the head rotation (camera space,
+  ``ict_params`` conventions) is ``R = R_fit @ rotation``; from a 6-D output (two columns,
+  Gram-Schmidt);
 - ``identity`` (N, K) the first ``K`` ICT identity weights (N(0, 1) modes).
 
 Extra inputs ``identity_hint`` (N, K) and ``hint_on`` (N, 1): the personalisation pass. With

@@ -36,7 +36,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from training import ict_params as P  # noqa: E402
-from training.ict_model import EyeRig, ICTModel  # noqa: E402
+from training.ict_model import EyeRig, ICTModel, eyeball_centre  # noqa: E402
 
 CACHE = ROOT / ".cache" / "ict_renders"
 SPLITS = {"train": 1, "val": 2, "neutral": 3, "grey": 4}
@@ -208,7 +208,6 @@ def paint_fields(model: ICTModel) -> dict[str, np.ndarray]:
     for name in ("Eyeball left", "Eyeball right"):
         ids = model.part(name)
         sclera = model.part(name.replace("Eyeball", "Sclera"))
-        from training.ict_model import eyeball_centre
         c, _ = eyeball_centre(n, sclera)
         q = n[ids] - c
         r = np.hypot(q[:, 0], q[:, 1])

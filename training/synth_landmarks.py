@@ -18,8 +18,9 @@ renders only) has three parts:
   times a per-sample scale drawn from the renders' own distribution (heavy tails);
 - independent per-coordinate noise for the rest.
 
-``z`` follows the landmark model's convention (scaled like x, smaller = nearer): the clean value
-is ``z_scale * (depth - depth_face_centre) * s`` and the noise model's mean carries the offset.
+``z`` follows the landmark model's convention (scaled like x, smaller = nearer, and - as measured
+on the renders - zero mean over the 468 mesh points): ``z = z_scale * depth * s`` minus its mean
+over landmarks 0-467, with ``z_scale`` (0.97) measured on the renders; noisy z is re-centred too.
 
     python training/synth_landmarks.py --fit          # fit the noise model on the train renders
     python training/synth_landmarks.py --verify       # compare on the render parameters (train, val)
@@ -39,12 +40,13 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from training import ict_params as P  # noqa: E402
-from training.ict_model import EXPRESSIONS, EyeRig, ICTModel, N_IDENTITY  # noqa: E402
+from training.ict_model import EyeRig, ICTModel, N_IDENTITY  # noqa: E402
 
 DATA = ROOT / "training" / "data"
 TABLE = DATA / "ict_landmark_correspondence.npz"
 NOISE = DATA / "ict_landmark_noise.npz"
 N_LANDMARKS = 478
+N_MESH = 468                  # the face mesh points (the rest are the irises)
 EYE_LINE = (33, 263)          # subject's right / left eye outer corners
 N_ID_FEATURES = 10
 N_COMPONENTS = 24
@@ -132,7 +134,8 @@ class Generator:
         lm = np.empty(cam.shape)
         lm[..., 0] = (size[:, 0, None] / 2 - 0.5) + f[:, None] * cam[..., 0] / depth
         lm[..., 1] = (size[:, 1, None] / 2 - 0.5) - f[:, None] * cam[..., 1] / depth
-        lm[..., 2] = self.z_scale * (depth - dc[:, None]) * s[:, None]
+        lm[..., 2] = self.z_scale * depth * s[:, None]
+        lm[..., 2] -= lm[:, :N_MESH, 2].mean(1, keepdims=True)     # the landmark model's z: mean 0 over 468
         d = lm[:, EYE_LINE[1], :2] - lm[:, EYE_LINE[0], :2]
         return {"landmarks": lm, "scale": s, "angle": np.arctan2(d[:, 1], d[:, 0])}
 
@@ -166,7 +169,10 @@ class Generator:
         n = len(params["focal"])
         comps = nm["components"].astype(np.float64)           # (K, 1434), rows scaled by their std
         k = len(comps)
-        mult = rng.choice(nm["scale_samples"], n)              # per-sample scale (heavy tails)
+        phi = (features(params) - nm["feature_mean"]) / nm["feature_std"]
+        phi[:, 0] = 1.0
+        size = np.exp(phi @ nm["scale_coef"].astype(np.float64))          # predicted RMS (cm)
+        mult = rng.choice(nm["scale_samples"], n) * size       # per-sample scale (heavy tails)
         coef = rng.standard_normal((n, k)) * mult[:, None]
         indep = rng.standard_normal((n, comps.shape[1]), dtype=np.float32) * nm["sigma"] * mult[:, None]
         return self.noise_mean(params) + (coef @ comps + indep).reshape(n, N_LANDMARKS, 3)
@@ -177,7 +183,9 @@ class Generator:
         if self.noise is None:
             return clean["landmarks"]
         noise = self.sample_noise(params, rng)
-        return clean["landmarks"] + self.from_face_frame(noise, clean["scale"], clean["angle"])
+        out = clean["landmarks"] + self.from_face_frame(noise, clean["scale"], clean["angle"])
+        out[..., 2] -= out[:, :N_MESH, 2].mean(1, keepdims=True)
+        return out
 
     def generate(self, n: int, seed: int = 0, chunk: int = 8192, with_clean: bool = False) -> dict[str, np.ndarray]:
         """``n`` samples (deterministic in (n, seed, chunk)); see docs/dataset-ict.md for the format."""
@@ -206,6 +214,39 @@ def generate(n: int, seed: int = 0, **kwargs) -> dict[str, np.ndarray]:
     return Generator().generate(n, seed, **kwargs)
 
 
+def stream(batch: int, seed: int = 0, generator: Generator | None = None):
+    """Endless deterministic batches: batch ``i`` is ``generate(batch, seed=[seed, i])`` (bounded memory)."""
+    gen = generator or Generator()
+    i = 0
+    while True:
+        yield gen.generate(batch, seed=np.random.SeedSequence([seed, i]).generate_state(1)[0])
+        i += 1
+
+
+def rendered(split: str, generator: Generator | None = None) -> dict[str, np.ndarray]:
+    """A rendered split in ``generate``'s format (``landmarks`` = the landmark model's output), plus
+    ``landmarks_clean`` (the generator's noise-free landmarks for the same parameters), ``presence``,
+    ``baseline_coefficients`` (52, ARKit order), ``baseline_rotation`` and, for val, ``sequence`` /
+    ``sequence_frame``. Only samples the tracker found. Never train on "val"."""
+    from training.correspondence import load_split  # noqa: PLC0415
+    d = load_split(split)
+    gen = generator or Generator(noise=None)
+    params = render_params(d)
+    clean = gen.clean(params)
+    out = {"landmarks": d["obs_landmarks"].astype(np.float32), "image_size": d["image_size"].astype(np.int32),
+           "expression": d["expression"].astype(np.float32), "identity": d["identity"].astype(np.float32),
+           "rotation": d["rotation"].astype(np.float32), "gaze": d["gaze"].astype(np.float32),
+           "translation": d["translation"].astype(np.float32), "focal": d["focal"].astype(np.float32),
+           "scale": clean["scale"].astype(np.float32), "landmarks_clean": clean["landmarks"].astype(np.float32),
+           "presence": d["obs_presence"].astype(np.float32),
+           "baseline_coefficients": d["obs_coefficients"].astype(np.float32),
+           "baseline_rotation": d["obs_rotation"].astype(np.float32), "index": d["index"]}
+    for k in ("sequence", "sequence_frame"):
+        if k in d:
+            out[k] = d[k]
+    return out
+
+
 # -- fitting and verification ------------------------------------------------------------------------
 def render_params(d: dict) -> dict:
     return {k: d[k] for k in PARAM_KEYS}
@@ -224,7 +265,7 @@ def _ridge(x: np.ndarray, y: np.ndarray, lam: float) -> np.ndarray:
     return np.linalg.solve(x.T @ x + reg, x.T @ y)
 
 
-def fit_noise(d: dict, gen: Generator, lams=(0.3, 1, 3, 10, 30, 100, 300), folds: int = 5, seed: int = 0,
+def fit_noise(d: dict, gen: Generator, lams=(1, 3, 10, 30, 100, 300, 1000, 3000), folds: int = 5, seed: int = 0,
               verbose: bool = True) -> dict[str, np.ndarray]:
     """Fit the noise model on observed renders ``d`` (the train split)."""
     res, _ = residuals(gen, d)
@@ -257,15 +298,27 @@ def fit_noise(d: dict, gen: Generator, lams=(0.3, 1, 3, 10, 30, 100, 300), folds
     coef_w = (w - np.outer(np.eye(len(w))[0], offset)) @ basis.T       # offset removed from the intercept
     # what the mean does not explain, out of fold (the noise a held-out render sees)
     rest = y - oof[lam]
-    u, sv, vt = np.linalg.svd(rest - rest.mean(0), full_matrices=False)
+    # its overall size depends on the parameters (pose, expression): ridge fit of log RMS per render
+    log_rms = np.log(np.sqrt((rest ** 2).mean(1)))
+    scv = {}
+    for slam in lams:
+        pred = np.empty(n)
+        for f in range(folds):
+            tr, te = fold != f, fold == f
+            pred[te] = x[te] @ _ridge(x[tr], log_rms[tr, None], slam)[:, 0]
+        scv[slam] = float(((log_rms - pred) ** 2).mean())
+    slam = min(scv, key=scv.get)
+    scale_w = _ridge(x, log_rms[:, None], slam)[:, 0]
+    rms_pred = np.exp(x @ scale_w)
+    unit = rest / rms_pred[:, None]
+    u, sv, vt = np.linalg.svd(unit - unit.mean(0), full_matrices=False)
     k = min(N_COMPONENTS, n // 4)
     std_k = sv[:k] / np.sqrt(n - 1)
     comps = vt[:k] * std_k[:, None]
-    coef = u[:, :k] * np.sqrt(n - 1)                      # unit-variance coefficients per render
-    left = rest - rest.mean(0) - (u[:, :k] * sv[:k]) @ vt[:k]
+    left = unit - unit.mean(0) - (u[:, :k] * sv[:k]) @ vt[:k]
     sigma = left.std(0)
-    # per-sample scale: RMS of each render's whitened coefficients (mean square 1 over renders)
-    mult = np.sqrt((coef ** 2).mean(1))
+    # per-sample multiplier: what the predicted size leaves (mean square 1 over renders)
+    mult = np.sqrt((unit ** 2).mean(1))
     mult = mult / np.sqrt((mult ** 2).mean())
     var_total = ((y - y.mean(0)) ** 2).sum()
     if verbose:
@@ -273,11 +326,13 @@ def fit_noise(d: dict, gen: Generator, lams=(0.3, 1, 3, 10, 30, 100, 300), folds
               f"no-mean MSE {float((y ** 2).mean()):.4g}); the mean explains {1 - (rest ** 2).sum() / (y ** 2).sum():.1%}"
               f" of the residual energy out of fold ({1 - ((rest - rest.mean(0)) ** 2).sum() / var_total:.1%} of its "
               f"variance); mean rank {rank} keeps {(fs[:rank] ** 2).sum() / (fs ** 2).sum():.2%}; "
-              f"{k} components explain {(sv[:k] ** 2).sum() / (sv ** 2).sum():.1%} of the rest")
+              f"{k} components explain {(sv[:k] ** 2).sum() / (sv ** 2).sum():.1%} of the rest; its log RMS is "
+              f"predicted with R^2 {1 - scv[slam] / log_rms.var():.2f} (lambda {slam})")
     return {"mean_coef": coef_w.astype(np.float32), "mean_basis": basis.astype(np.float32),
             "mean_offset": offset.astype(np.float32), "feature_mean": mu, "feature_std": sd,
             "ridge_lambda": np.float32(lam), "components": comps.astype(np.float32), "sigma": sigma.astype(np.float32),
-            "scale_samples": mult.astype(np.float32), "n_renders": np.int32(n),
+            "scale_samples": mult.astype(np.float32), "scale_coef": scale_w.astype(np.float32),
+            "scale_lambda": np.float32(slam), "n_renders": np.int32(n),
             "rest_mean": rest.mean(0).astype(np.float32)}
 
 

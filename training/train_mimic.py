@@ -65,34 +65,25 @@ LEFT = np.array(M.RIGID_LEFT)
 RIGHT = np.array(M.RIGID_RIGHT)
 
 
-def rz(angle: np.ndarray) -> np.ndarray:
-    c, s = np.cos(angle), np.sin(angle)
-    o, z = np.ones_like(c), np.zeros_like(c)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+def reference(gen) -> tuple[np.ndarray, float]:
+    """The frontalisation reference: the ICT neutral face at the rigid landmarks (head frame, cm),
+    and the landmark model's depth scale (correspondence table)."""
+    return gen.basis.neutral[RIGID].astype(np.float64), float(gen.z_scale)
 
 
-# -- data ------------------------------------------------------------------------------------------
-def prepare(d: dict, k: int) -> dict[str, np.ndarray]:
+def prepare(d: dict, k: int, ref: np.ndarray, z_scale: float) -> dict[str, np.ndarray]:
     """Generator-format samples (``landmarks``, ``landmarks_clean``, parameters) -> training arrays."""
-    x, c, s, ang = normalise(d["landmarks"], RIGID, LEFT, RIGHT)
+    x, r_fit, _, _ = normalise(d["landmarks"], RIGID, ref, z_scale)
     rot = np.asarray(d["rotation"], np.float64)
     r = P.euler_to_rotation(rot[:, 0], rot[:, 1], rot[:, 2])
-    rd = rz(ang) @ r                                   # de-rolled rotation (the network's target)
-    xc, _, _, _ = _apply(d["landmarks_clean"], c, s, ang)
+    r_res = np.transpose(r_fit, (0, 2, 1)) @ r           # the network's target: R = R_fit R_res
     return {"x": x, "expression": np.asarray(d["expression"], np.float32),
-            "rotation": rd.astype(np.float32), "identity": np.asarray(d["identity"], np.float32)[:, :k],
-            "target": xc[..., :2], "translation": np.asarray(d["translation"], np.float32),
+            "rotation": r_res.astype(np.float32), "identity": np.asarray(d["identity"], np.float32)[:, :k],
+            "r_fit": r_fit.astype(np.float32),
+            "target": np.asarray(d["landmarks_clean"], np.float32)[..., :2],
+            "translation": np.asarray(d["translation"], np.float32),
             "focal": np.asarray(d["focal"], np.float32), "size": np.asarray(d["image_size"], np.float32),
-            "centre": c[:, :2].astype(np.float32), "angle": ang.astype(np.float32), "s": s.astype(np.float32),
-            "cm": (s / np.asarray(d["scale"], np.float64)).astype(np.float32)}
-
-
-def _apply(points: np.ndarray, c: np.ndarray, s: np.ndarray, ang: np.ndarray):
-    """The normalisation of given (centre, scale, angle) applied to other points."""
-    q = np.asarray(points, np.float64) - c[:, None]
-    cs, sn = np.cos(ang)[:, None], np.sin(ang)[:, None]
-    x = np.stack([cs * q[..., 0] + sn * q[..., 1], -sn * q[..., 0] + cs * q[..., 1], q[..., 2]], -1)
-    return (x / s[:, None, None]).astype(np.float32), c, s, ang
+            "px_per_cm": np.asarray(d["scale"], np.float32)}
 
 
 def render_samples(gen, d: dict) -> dict:
@@ -114,9 +105,10 @@ class Chunks(torch.utils.data.IterableDataset):
     def __iter__(self):
         from training.synth_landmarks import Generator
         gen = Generator()
+        ref, zs = reference(gen)
         for i in range(self.start, self.start + self.n_chunks):
             d = gen.generate(self.chunk, seed=self.seed * 100003 + i, with_clean=True)
-            yield {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in prepare(d, self.k).items()}
+            yield {k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in prepare(d, self.k, ref, zs).items()}
 
 
 def chunk_stream(seed: int, n_chunks: int, chunk: int, k: int, start: int = 0, workers: int = 1):
@@ -128,8 +120,8 @@ def chunk_stream(seed: int, n_chunks: int, chunk: int, k: int, start: int = 0, w
 
 # -- the landmark (reprojection) loss -------------------------------------------------------------
 class Projector(torch.nn.Module):
-    """Predicted (expression, identity, de-rolled rotation) + the sample's true camera -> the 478
-    landmarks in the sample's normalised frame (x, y), through the linear ICT model."""
+    """Predicted (expression, identity, rotation) + the sample's true camera -> the 478 projected
+    landmarks (image px), through the linear ICT model at the correspondence points."""
 
     def __init__(self, gen, k: int):
         super().__init__()
@@ -145,7 +137,7 @@ class Projector(torch.nn.Module):
                      for s in "RL"]
         self.k = k
 
-    def forward(self, expr, identity, rot_d, b):
+    def forward(self, expr, identity, rot_res, b):
         n = expr.shape[0]
         pts = (self.neutral.reshape(1, -1) + identity @ self.id_basis + expr @ self.ex_basis).reshape(n, -1, 3)
         centres = (self.eye_c0.reshape(1, 6) + identity @ self.eye_cid).reshape(n, 2, 3)
@@ -167,22 +159,13 @@ class Projector(torch.nn.Module):
         head = pts.clone()
         for m, q in parts[1:]:
             head[:, m] = q
-        # camera: R = Rz(-angle) R'
-        ang = b["angle"]
-        c, s = torch.cos(-ang), torch.sin(-ang)
-        zero, one = torch.zeros_like(c), torch.ones_like(c)
-        rzm = torch.stack([torch.stack([c, -s, zero], -1), torch.stack([s, c, zero], -1),
-                           torch.stack([zero, zero, one], -1)], -2)
-        rot = rzm @ rot_d
+        rot = b["r_fit"] @ rot_res                       # camera space: R = R_fit R_res
         cam = head @ rot.transpose(1, 2) + b["translation"][:, None]
         depth = -cam[..., 2]
         f = b["focal"][:, None]
         u = (b["size"][:, 0, None] / 2 - 0.5) + f * cam[..., 0] / depth
         v = (b["size"][:, 1, None] / 2 - 0.5) - f * cam[..., 1] / depth
-        qx, qy = u - b["centre"][:, 0, None], v - b["centre"][:, 1, None]
-        cs, sn = torch.cos(ang)[:, None], torch.sin(ang)[:, None]
-        sc = b["s"][:, None]
-        return torch.stack([(cs * qx + sn * qy) / sc, (-sn * qx + cs * qy) / sc], -1)
+        return torch.stack([u, v], -1)
 
 
 def align(p: torch.Tensor, q: torch.Tensor) -> torch.Tensor:
@@ -210,6 +193,7 @@ class Trainer:
         self.regions = M.regions_from_table(gen.table, neutral)
         self.net = M.MimicNet(self.regions, self.k, width_global=args.width_global, width_region=args.width_region)
         self.proj = Projector(gen, self.k)
+        self.ref, self.zs = reference(gen)
         self.hint_sigma = np.ones(self.k, np.float32)
         self.hint_p = 0.0
         self.rng = np.random.default_rng(args.seed + 1)
@@ -225,11 +209,12 @@ class Trainer:
         noise = self.rng.standard_normal((n, self.k)).astype(np.float32) * self.hint_sigma * mult
         hint = (b["identity"] + torch.as_tensor(noise)) * on
         expr, rot, ident = self.net(b["x"], hint, on)
-        l_expr = (expr - b["expression"]).abs().mean()
+        w_e = 1.0 + a.active_weight * (b["expression"] > 0.1).float()
+        l_expr = ((expr - b["expression"]).abs() * w_e).mean() / w_e.mean()
         l_rot = (rot - b["rotation"]).abs().mean()
         l_id = (ident - b["identity"]).abs().mean()
         xy = align(self.proj(expr, ident, rot, b), b["target"])
-        l_lm = ((xy - b["target"]).abs().sum(-1) * b["cm"][:, None]).mean()
+        l_lm = ((xy - b["target"]).abs().sum(-1) / b["px_per_cm"][:, None]).mean()
         total = w_param * (l_expr + a.w_rot * l_rot + a.w_id * l_id) + a.w_lm * l_lm
         return total, {k_: float(v.detach()) for k_, v in (("expr", l_expr), ("rot", l_rot), ("id", l_id), ("lm", l_lm))}
 
@@ -250,9 +235,10 @@ class Trainer:
             for _ in range(steps_per_epoch):
                 while sum(len(c["x"]) for c in buf) < a.batch:
                     buf.append(next(stream))
-                b = _take(buf, a.batch if extra is None else a.batch // 2)
+                n_extra = 0 if extra is None else a.render_batch
+                b = _take(buf, a.batch - n_extra)
                 if extra is not None:
-                    b = _cat(b, extra(a.batch // 2))
+                    b = _cat(b, extra(n_extra))
                 loss, parts = self.loss(b, w)
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
@@ -292,7 +278,7 @@ class Trainer:
         clean = self.gen.clean(params)
         d = dict(params, landmarks=self.gen.observe(params, rng, clean).astype(np.float32),
                  landmarks_clean=clean["landmarks"].astype(np.float32), scale=clean["scale"])
-        b = prepare(d, self.k)
+        b = prepare(d, self.k, self.ref, self.zs)
         _, _, pid = self.predict(b["x"])
         med = np.median(pid.reshape(n_tracks, frames, self.k), 1)
         err = med - ident[::frames, :self.k]
@@ -384,11 +370,12 @@ def export(trainer: Trainer, out_dir: Path, check_x: np.ndarray, meta: dict) -> 
         "inputs": {"landmarks": "(N, 478, 3) normalised (see normalisation)", "identity_hint": f"(N, {trainer.k})",
                    "hint_on": "(N, 1) 0 or 1"},
         "outputs": {"expression": "(N, 53) ICT weights in channels order, [0, 1]",
-                    "rotation": "(N, 3, 3) head rotation in the de-rolled frame (R' = Rz(theta) R)",
+                    "rotation": "(N, 3, 3) correction of the fitted head rotation (R = R_fit @ rotation)",
                     "identity": f"(N, {trainer.k}) first ICT identity weights"},
-        "normalisation": {"rigid": list(map(int, RIGID)), "left": list(map(int, LEFT)), "right": list(map(int, RIGHT)),
-                          "rule": "c = mean(rigid); theta = angle(mean(left xy) - mean(right xy)); "
-                                  "s = RMS |p - c| over rigid (3-D); x = Rot(-theta)(p_xy - c_xy)/s, z = (p_z - c_z)/s"},
+        "normalisation": {"rigid": list(map(int, RIGID)), "reference": np.round(trainer.ref, 5).tolist(),
+                          "z_scale": trainer.zs,
+                          "rule": "camera-like p = (x, -y, -z / z_scale); Umeyama p[rigid] ~ s R reference + t; "
+                                  "input = R^T (p - t) / s (head frame, cm); rotation = R @ output rotation"},
         "regions": {k: list(map(int, v)) for k, v in trainer.regions.items()},
         "parameters": M.parameter_count(trainer.net),
         "onnx_max_abs_diff_vs_torch": max_diff,
@@ -407,13 +394,16 @@ def write_card(cfg: dict, path: Path) -> None:
         "- **What:** the project's own model: 478 face landmarks (the landmark model's output) → 53 ICT-FaceKit "
         f"expression weights, head rotation and the first {cfg['k_identity']} ICT identity weights. Used by the "
         "estimator `mimic` (`addon/estimators/mimic.py`), which maps the 53 ICT channels to ARKit's 52 "
-        "(browInnerUp / cheekPuff = mean of ICT's _L/_R; tongueOut not produced) and personalises each track "
-        "(identity = median of the per-frame estimates, then every frame is read again with it).",
-        "- **Architecture:** `training/mimic_model.py`: landmarks normalised for translation, scale and in-plane "
-        "rotation (54 rigid landmarks); a global branch (coarse subset: rigid points, jaw line, key points) → "
-        "rotation (6-D) and identity heads and a context vector; a fine branch with one sub-network per region "
-        "(right eye + iris, left eye + iris, brows + forehead, mouth + jaw, nose + cheeks) → per-region "
-        f"expression heads sharing a mix of all regions. {cfg['parameters']:,} parameters, "
+        "(browInnerUp / cheekPuff = mean of ICT's _L/_R; tongueOut not produced). Per-track post-processing, "
+        "chosen by the training script on analytic dev sequences (`select_postprocess`): personalisation "
+        f"(identity = median of the per-frame estimates, every frame read again with it) "
+        f"{'on' if cfg.get('personalise') else 'off'}, temporal smoothing kernel {cfg.get('smoothing', [1.0])}.",
+        "- **Architecture:** `training/mimic_model.py`: landmarks frontalised (3-D similarity fit of the ICT "
+        "neutral face at 54 rigid landmarks, undone for all 478); a global branch (coarse subset: rigid points, "
+        "jaw line, key points) → rotation correction (6-D) and a context vector; a fine branch with one "
+        "sub-network per region (right eye + iris, left eye + iris, brows + forehead, mouth + jaw, nose + cheeks) "
+        "→ per-region expression heads sharing a mix of all regions; identity from the global features and "
+        f"that mix; an identity-hint input for the per-track personalisation pass. {cfg['parameters']:,} parameters, "
         f"{cfg['bytes'] / 1e6:.2f} MB ONNX, {cfg['ms_per_face_1_thread']:.3f} ms per face single-threaded "
         "(onnxruntime, batch 1, on the 2-core development machine).",
         "- **Data:** no real data. Analytic samples from `training/synth_landmarks.py` (ICT model at the measured "
@@ -423,9 +413,10 @@ def write_card(cfg: dict, path: Path) -> None:
         "The held-out `val` sequences are used only by the benchmark.",
         f"- **Training command:** `{cfg.get('command', '')}` ({cfg.get('train_minutes', 0):.0f} min on 2 shared CPU "
         "cores, torch 1 thread + 1 data worker).",
-        "- **Loss:** L1 to the true parameters with a weight decaying over epochs (exp(-epoch/10), floored) plus "
-        "an L1 landmark-reprojection loss (landmarks rebuilt through the linear ICT model, projected with the "
-        "sample's camera, against the clean projection).",
+        "- **Loss:** L1 to the true parameters (expression entries whose truth is > 0.1 weighted ×3: the targets "
+        "are sparse) with a weight decaying over epochs (exp(-epoch/10), floored at 0.3) plus an L1 "
+        "landmark-reprojection loss (landmarks rebuilt through the linear ICT model, projected with the sample's "
+        "camera, scaled and shifted onto the clean projection, in cm).",
         f"- **Licence / integrity:** trained by this project; sha256 `{cfg['sha256']}` (recorded in "
         f"`models/trained/{NAME}.json` and checked when the model is opened). ONNX vs torch max |diff| "
         f"{cfg['onnx_max_abs_diff_vs_torch']:.1e}.",
@@ -448,8 +439,8 @@ def parse(argv=None):
     ap.add_argument("--out", default=str(OUT_DIR), help="folder for the ONNX and JSON")
     ap.add_argument("--card", default=None, help="model card to write (default models/mimic_expression.md; not with --tiny)")
     ap.add_argument("--k", type=int, default=M.K_IDENTITY)
-    ap.add_argument("--epochs", type=int, default=30, help="pre-training epochs (analytic)")
-    ap.add_argument("--hint-epochs", type=int, default=8, help="epochs with the identity hint")
+    ap.add_argument("--epochs", type=int, default=36, help="pre-training epochs (analytic)")
+    ap.add_argument("--hint-epochs", type=int, default=6, help="epochs with the identity hint")
     ap.add_argument("--finetune-epochs", type=int, default=6)
     ap.add_argument("--epoch-samples", type=int, default=65536)
     ap.add_argument("--chunk", type=int, default=8192)
@@ -458,6 +449,10 @@ def parse(argv=None):
     ap.add_argument("--tau", type=float, default=10.0)
     ap.add_argument("--param-floor", type=float, default=0.3)
     ap.add_argument("--w-rot", type=float, default=2.0)
+    ap.add_argument("--active-weight", type=float, default=2.0,
+                    help="extra L1 weight of expression entries whose truth is > 0.1 (sparse targets)")
+    ap.add_argument("--finetune-steps", type=int, default=120, help="steps per fine-tuning epoch")
+    ap.add_argument("--render-batch", type=int, default=192, help="renders per fine-tuning batch (rest analytic)")
     ap.add_argument("--w-id", type=float, default=0.3)
     ap.add_argument("--w-lm", type=float, default=0.5)
     ap.add_argument("--width-global", type=int, default=256)
@@ -482,7 +477,7 @@ def main(argv=None) -> dict:
     tr = Trainer(a, gen)
     # input statistics and a fixed analytic validation set (seed offset keeps them apart from training chunks)
     vd = gen.generate(2048 if a.tiny else 16384, seed=a.seed * 100003 + 99991, with_clean=True)
-    vb = prepare(vd, a.k)
+    vb = prepare(vd, a.k, tr.ref, tr.zs)
     tr.net.set_input_stats(vb["x"])
     steps = max(1, a.epoch_samples // a.batch)
     n_chunks = (a.epochs + a.hint_epochs + a.finetune_epochs) * a.epoch_samples // a.chunk + 8
@@ -519,15 +514,31 @@ def main(argv=None) -> dict:
     metrics.update({"tracks_" + k: v for k, v in track_metrics.items()})
     metrics.update({k: v for k, v in ft.items() if k.startswith("dev_")})
     meta.update(command=cmd, seed=a.seed, train_minutes=round(minutes, 1), metrics=metrics,
-                personalise=bool(track_metrics.get("personalised_mae_active", 1) <= track_metrics.get("mae_active", 0)),
+                tiny=bool(a.tiny),
                 hint_sigma=[round(float(v), 4) for v in tr.hint_sigma], log=tr.log,
                 torch=torch.__version__)
     cfg = export(tr, Path(a.out), vb["x"][:256], meta)
+    cfg = postprocess(Path(a.out), gen, a.seed)
     print(json.dumps({k: v for k, v in cfg.items() if k not in ("regions", "log", "channels", "normalisation")},
                      indent=1), flush=True)
     if not a.tiny:
         write_card(cfg, Path(a.card) if a.card else CARD)
-    torch.save(tr.net.state_dict(), Path(a.out) / f"{NAME}.pt") if a.tiny else None
+    weights = Path(a.out) / f"{NAME}.pt" if a.tiny else ROOT / ".cache" / "train_mimic" / f"{NAME}.pt"
+    weights.parent.mkdir(parents=True, exist_ok=True)
+    torch.save(tr.net.state_dict(), weights)          # the torch weights (not committed)
+    return cfg
+
+
+def postprocess(out: Path, gen, seed: int) -> dict:
+    """Record the chosen track post-processing in the exported JSON."""
+    path = out / f"{NAME}.json"
+    cfg = json.loads(path.read_text())
+    sel = select_postprocess(out / f"{NAME}.onnx", cfg, gen, seed + 21)
+    cfg["personalise"] = sel["best"]["personalise"]
+    cfg["smoothing"] = sel["best"]["smoothing"]
+    cfg["postprocess_selection"] = sel["options"]
+    print("track post-processing on analytic dev sequences:", json.dumps(sel["options"]), flush=True)
+    path.write_text(json.dumps(cfg, indent=1) + "\n")
     return cfg
 
 
@@ -539,8 +550,59 @@ def evaluate_tracks(tr: Trainer, gen, n_tracks: int, frames: int, seed: int) -> 
     clean = gen.clean(params)
     d = dict(params, landmarks=gen.observe(params, rng, clean).astype(np.float32),
              landmarks_clean=clean["landmarks"].astype(np.float32), scale=clean["scale"])
-    b = prepare(d, tr.k)
+    b = prepare(d, tr.k, tr.ref, tr.zs)
     return evaluate(tr, b, np.arange(len(b["x"])) // frames)
+
+
+KERNELS = {"none": [1.0], "3-tap": [1.0, 2.0, 1.0], "5-tap": [1.0, 2.0, 3.0, 2.0, 1.0]}
+
+
+def dev_sequences(gen, n_seq: int, frames: int, seed: int) -> list[dict]:
+    """Analytic clips drawn like the val renders (``ict_params.sample_sequence``; other seeds)."""
+    out = []
+    for i in range(n_seq):
+        rng = np.random.default_rng([seed, 77, i])
+        fr = P.sample_sequence(rng, frames, 256)
+        params = {k: np.stack([np.asarray(f[k]) for f in fr]) for k in
+                  ("identity", "expression", "gaze", "rotation", "translation", "focal", "image_size")}
+        out.append({"landmarks": gen.observe(params, rng).astype(np.float32), "expression": params["expression"]})
+    return out
+
+
+def select_postprocess(onnx_path: Path, cfg: dict, gen, seed: int) -> dict:
+    """Choose the track post-processing (personalisation on/off, smoothing kernel) on analytic dev
+    sequences: the lowest MAE (all + active entries) wins. Returns the figures of every option."""
+    import onnxruntime as ort
+    from mimic.addon.estimators.mimic import smooth
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    norm = cfg["normalisation"]
+    ref, zs, k = np.asarray(norm["reference"]), norm["z_scale"], cfg["k_identity"]
+
+    def run(x, hint=None):
+        n = len(x)
+        h = np.zeros((n, k), np.float32) if hint is None else np.repeat(hint[None], n, 0).astype(np.float32)
+        on = np.full((n, 1), 0.0 if hint is None else 1.0, np.float32)
+        return sess.run(None, {"landmarks": x, "identity_hint": h, "hint_on": on})
+
+    seqs = dev_sequences(gen, 6 if cfg.get("tiny") else 24, 40, seed)
+    results = {}
+    for pers in (False, True):
+        for kname, kern in KERNELS.items():
+            errs, acts = [], []
+            for sq in seqs:
+                x = normalise(sq["landmarks"], RIGID, ref, zs)[0]
+                e, _, ident = run(x)
+                if pers:
+                    e = run(x, np.median(ident, 0))[0]
+                pred = (smooth(e, kern) @ A)[:, :51]
+                truth = (sq["expression"] @ A)[:, :51]
+                errs.append(np.abs(pred - truth))
+                acts.append(truth > 0.1)
+            err, act = np.concatenate(errs), np.concatenate(acts)
+            results[f"personalise={pers},smoothing={kname}"] = {
+                "personalise": pers, "smoothing": kern, "mae": float(err.mean()), "mae_active": float(err[act].mean())}
+    best = min(results.values(), key=lambda r: r["mae"] + r["mae_active"])
+    return {"best": best, "options": results}
 
 
 def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
@@ -552,7 +614,7 @@ def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
         return {}
     dev = (np.asarray(d["index"]) % 5) == 4
     rs = render_samples(gen, d)
-    rb = prepare(rs, tr.k)
+    rb = prepare(rs, tr.k, tr.ref, tr.zs)
     train = {k: torch.as_tensor(v[~dev]) for k, v in rb.items()}
     devb = {k: v[dev] for k, v in rb.items()}
     before = evaluate(tr, devb)
@@ -564,7 +626,7 @@ def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
         idx = torch.as_tensor(rng.integers(0, n_tr, n))
         return {k: v[idx] for k, v in train.items()}
 
-    ft_steps = max(1, min(steps, 4 * n_tr // max(1, a.batch // 2)))
+    ft_steps = a.finetune_steps
     tr.run_epochs(stream, a.finetune_epochs, ft_steps, a.lr * 0.1, a.epochs + a.hint_epochs, extra=extra,
                   label="finetune")
     after = evaluate(tr, devb)
@@ -574,11 +636,15 @@ def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
         tr.net.load_state_dict(state)
         print("fine-tuning did not improve the dev renders: kept the pre-trained weights", flush=True)
     res = {"render_train": int(n_tr), "render_dev": int(dev.sum()), "finetune_kept": bool(keep),
-           "analytic_samples": a.finetune_epochs * ft_steps * (a.batch // 2)}
+           "analytic_samples": a.finetune_epochs * ft_steps * (a.batch - a.render_batch)}
     res.update({"dev_" + k: v for k, v in (after if keep else before).items()})
     res.update({"dev_pretrained_" + k: v for k, v in before.items()})
     return res
 
 
 if __name__ == "__main__":
-    main()
+    if len(sys.argv) == 3 and sys.argv[1] == "--postprocess-only":       # re-select on an existing export
+        from training.synth_landmarks import Generator
+        postprocess(Path(sys.argv[2]), Generator(), 0)
+    else:
+        main()
