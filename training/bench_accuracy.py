@@ -207,7 +207,7 @@ def report(res: dict) -> str:
              f"| detection rate | {100 * m['detection']:.1f} % | {100 * b['detection']:.1f} % |"]
     if "mimic_per_frame" in v:
         f = v["mimic_per_frame"]
-        lines.append(f"| mimic without personalisation: MAE all / active, mean r | {f['mae']:.4f} / "
+        lines.append(f"| mimic per frame (no per-track personalisation or smoothing): MAE all / active, mean r | {f['mae']:.4f} / "
                      f"{f['mae_active']:.4f}, {f['mean_r']:.3f} | |")
     for clip, r in real.items():
         lines.append(f"| {clip}: jitter (mean \\|2nd difference\\|, {r['frames']} frames) | {r['mimic']['jitter']:.4f} | "

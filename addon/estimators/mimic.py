@@ -6,7 +6,9 @@ constants, channel names, sha256, metrics). Per frame, ``estimate`` reads one fa
 track is finished, ``refine_track`` personalises it: the actor's identity is the median of the
 per-frame identity estimates over the track, and every frame is read again with that identity
 given to the network (its ``identity_hint`` input), so the coefficients describe the expression
-rather than the shape of the face.
+rather than the shape of the face; the track's coefficients are then filtered over time with
+the short centred kernel recorded in the JSON (``smoothing``; chosen by the training script on
+synthetic sequences, ``[1]`` = none).
 
 ICT's 53 channels map to ARKit's 52 by name ("_L" = the subject's left = ARKit "Left"); where
 ICT splits an ARKit channel (browInnerUp, cheekPuff) the ARKit value is the mean of the two;
@@ -27,21 +29,37 @@ from . import Estimator, FaceObservation, register
 MODEL = "trained/mimic_expression"
 
 
-def normalise(landmarks: np.ndarray, rigid: np.ndarray, left: np.ndarray, right: np.ndarray):
-    """(N, 478, 3) image-space landmarks -> (normalised (N, 478, 3) float32, centre (N, 3), scale (N,),
-    angle (N,)): translation, in-plane rotation and scale removed using the rigid landmark ids
-    (see ``training/mimic_model.py``)."""
+def camera_space(landmarks: np.ndarray, z_scale: float = 1.0) -> np.ndarray:
+    """Image landmarks (x right, y down, z like x, smaller = nearer) -> right-handed camera-like
+    axes (x right, y up, z towards the camera), z divided by the landmark model's depth scale."""
     p = np.asarray(landmarks, np.float64)
+    return np.stack([p[..., 0], -p[..., 1], -p[..., 2] / z_scale], -1)
+
+
+def normalise(landmarks: np.ndarray, rigid: np.ndarray, reference: np.ndarray, z_scale: float = 1.0):
+    """Frontalise (N, 478, 3) image landmarks: a 3-D similarity (Umeyama) of the ``reference``
+    points (the ICT neutral face at the ``rigid`` landmarks, head frame, cm) onto the observed rigid
+    landmarks, ``p = s R ref + t``, undone for all 478 points.
+
+    Returns (points (N, 478, 3) float32 in the head frame (cm, frontal), R (N, 3, 3) the fitted
+    head rotation (camera space, head -> camera), s (N,) pixels per cm, t (N, 3))."""
+    p = camera_space(landmarks, z_scale)
     if p.ndim == 2:
         p = p[None]
-    c = p[:, rigid].mean(1)
-    d = p[:, left, :2].mean(1) - p[:, right, :2].mean(1)
-    angle = np.arctan2(d[:, 1], d[:, 0])
-    q = p - c[:, None]
-    scale = np.sqrt((q[:, rigid] ** 2).sum(-1).mean(1))
-    cs, sn = np.cos(angle)[:, None], np.sin(angle)[:, None]
-    x = np.stack([cs * q[..., 0] + sn * q[..., 1], -sn * q[..., 0] + cs * q[..., 1], q[..., 2]], -1)
-    return (x / scale[:, None, None]).astype(np.float32), c, scale, angle
+    ref = np.asarray(reference, np.float64)
+    dst = p[:, rigid]
+    mu_s, mu_d = ref.mean(0), dst.mean(1)
+    a, b = ref - mu_s, dst - mu_d[:, None]
+    cov = np.einsum("npi,pj->nij", b, a) / len(ref)
+    u, sig, vt = np.linalg.svd(cov)
+    d = np.sign(np.linalg.det(u) * np.linalg.det(vt))
+    u[:, :, 2] *= d[:, None]
+    sig[:, 2] *= d
+    r = u @ vt
+    s = sig.sum(1) / (a * a).sum(1).mean()
+    t = mu_d - s[:, None] * np.einsum("nij,j->ni", r, mu_s)
+    head = np.einsum("npi,nij->npj", p - t[:, None], r) / s[:, None, None]
+    return head.astype(np.float32), r, s, t
 
 
 def ict_to_arkit_matrix(ict_names) -> np.ndarray:
@@ -58,20 +76,25 @@ def ict_to_arkit_matrix(ict_names) -> np.ndarray:
     return m
 
 
-def camera_rotation(rot_derolled: np.ndarray, angle: np.ndarray) -> np.ndarray:
-    """The network's de-rolled rotation R' (N, 3, 3) -> camera-space R = Rz(-theta) R'."""
-    c, s = np.cos(-angle), np.sin(-angle)
-    o, z = np.ones_like(c), np.zeros_like(c)
-    rz = np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
-    return rz @ rot_derolled
-
-
 def rotation_to_euler_batch(r: np.ndarray) -> np.ndarray:
     """(N, 3, 3) -> (N, 3) (yaw, pitch, roll) of ``R = Ry(yaw) Rx(pitch) Rz(roll)`` (``pose.rotation_to_euler``)."""
     pitch = np.arcsin(np.clip(-r[:, 1, 2], -1.0, 1.0))
     yaw = np.arctan2(r[:, 0, 2], r[:, 2, 2])
     roll = np.arctan2(r[:, 1, 0], r[:, 1, 1])
     return np.stack([yaw, pitch, roll], 1)
+
+
+def smooth(values: np.ndarray, kernel) -> np.ndarray:
+    """Centred temporal filter of (T, C) values along T (edges padded by repetition); NaN columns stay NaN."""
+    k = np.asarray(kernel, np.float64)
+    if len(k) <= 1 or len(values) < 2:
+        return values
+    k = k / k.sum()
+    h = len(k) // 2
+    v = np.asarray(values, np.float64)
+    pad = np.concatenate([np.repeat(v[:1], h, 0), v, np.repeat(v[-1:], h, 0)])
+    out = sum(k[i] * pad[i:i + len(v)] for i in range(len(k)))
+    return out.astype(np.float32)
 
 
 @lru_cache(maxsize=1)
@@ -91,18 +114,20 @@ class MimicEstimator(Estimator):
         cfg = _config()
         self.model = runtime.load(MODEL)
         self.k = int(cfg["k_identity"])
-        self.rigid = np.asarray(cfg["normalisation"]["rigid"])
-        self.left = np.asarray(cfg["normalisation"]["left"])
-        self.right = np.asarray(cfg["normalisation"]["right"])
+        norm = cfg["normalisation"]
+        self.rigid = np.asarray(norm["rigid"])
+        self.reference = np.asarray(norm["reference"], np.float64)
+        self.z_scale = float(norm["z_scale"])
         self.to_arkit = ict_to_arkit_matrix(cfg["channels"])
         self.personalise = personalise and bool(cfg.get("personalise", True))
         self.produces = self.to_arkit.sum(0) > 0
+        self.smoothing = list(cfg.get("smoothing", [1.0]))
 
     def predict(self, landmarks: np.ndarray, identity: np.ndarray | None = None, batch: int = 256) -> dict:
         """Batched reading of (N, 478, 3) landmarks: ICT ``expression`` (N, 53), camera-space
         ``rotation`` (N, 3, 3) and ``euler`` (N, 3) (yaw, pitch, roll as ``pose.py``), ``identity``
         (N, K). ``identity`` (K,) given: the personalised pass with that identity."""
-        x, _, _, angle = normalise(landmarks, self.rigid, self.left, self.right)
+        x, r_fit, _, _ = normalise(landmarks, self.rigid, self.reference, self.z_scale)
         n = len(x)
         hint = np.zeros((n, self.k), np.float32)
         on = np.zeros((n, 1), np.float32)
@@ -111,7 +136,7 @@ class MimicEstimator(Estimator):
             on[:] = 1.0
         outs = [self.model(x[a:a + batch], hint[a:a + batch], on[a:a + batch]) for a in range(0, n, batch)]
         expr, rot, ident = (np.concatenate([o[i] for o in outs]) for i in range(3))
-        r = camera_rotation(rot.astype(np.float64), angle)
+        r = r_fit @ rot.astype(np.float64)          # the network refines the fitted rotation
         return {"expression": expr, "rotation": r, "euler": rotation_to_euler_batch(r), "identity": ident}
 
     def arkit(self, expression: np.ndarray) -> np.ndarray:
@@ -129,9 +154,13 @@ class MimicEstimator(Estimator):
 
     def refine_track(self, coefficients: np.ndarray, landmarks: np.ndarray) -> np.ndarray:
         ok = np.isfinite(landmarks).all((1, 2))
-        if not self.personalise or not ok.any():
+        if not ok.any():
             return coefficients
+        if not self.personalise:
+            out = np.array(coefficients, np.float32)
+            out[ok] = self.arkit(smooth(self.predict(landmarks[ok])["expression"], self.smoothing))
+            return out
         identity = self.track_identity(landmarks)
         out = np.array(coefficients, np.float32)
-        out[ok] = self.arkit(self.predict(landmarks[ok], identity)["expression"])
+        out[ok] = self.arkit(smooth(self.predict(landmarks[ok], identity)["expression"], self.smoothing))
         return out
