@@ -24,3 +24,17 @@ class NoFaceError(MimicError):
 
 class ModelError(MimicError):
     """A bundled model is missing or does not match its recorded hash."""
+
+
+def read_json(path, what: str):
+    """Parse the JSON file ``path``; a missing or unreadable file raises ``InputError`` naming ``what``."""
+    import json
+    from pathlib import Path
+
+    path = Path(path)
+    try:
+        return json.loads(path.read_text())
+    except FileNotFoundError:
+        raise InputError(f"{what} not found: {path}") from None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(f"{path} is not a {what} ({exc})") from None

@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from .character import BONE, PROPERTY, SHAPE_KEY, Character, Control
-from .errors import InputError, OutputError
+from .errors import InputError, OutputError, read_json
 
 SCHEMA = "mimic.mapping"
 VERSION = 1
@@ -294,12 +294,7 @@ def from_preset(doc, character: Character) -> Mapping:
 
 def load_preset(path: str | Path, character: Character) -> Mapping:
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"mapping preset not found: {path}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path} is not a Mimic mapping preset ({exc})") from None
+    doc = read_json(path, "Mimic mapping preset")
     try:
         return from_preset(doc, character)
     except InputError as exc:

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .arkit import ARKIT_52
-from .errors import InputError, OutputError
+from .errors import InputError, OutputError, read_json
 
 SCHEMA = "mimic.tracks"
 VERSION = 1
@@ -141,12 +141,7 @@ def save(tracks: Tracks, path: str | Path) -> Path:
 
 def load(path: str | Path) -> Tracks:
     path = Path(path)
-    try:
-        doc = json.loads(path.read_text())
-    except FileNotFoundError:
-        raise InputError(f"tracks file not found: {path}") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise InputError(f"{path} is not a Mimic tracks file ({exc})") from None
+    doc = read_json(path, "Mimic tracks file")
     if not isinstance(doc, dict) or doc.get("schema") != SCHEMA:
         raise InputError(f"{path} is not a Mimic tracks file (no '{SCHEMA}' schema tag)")
     if int(doc.get("version", 0)) > VERSION:
