@@ -49,6 +49,8 @@ from .mapping import Mapping, MappingRow, bone_exists, resolve
 POSE_SOURCES: tuple[str, ...] = ("headYaw", "headPitch", "headRoll",
                                  "leftEyeYaw", "leftEyePitch", "rightEyeYaw", "rightEyePitch")
 DEFAULT_SOURCES: tuple[str, ...] = tuple(ARKIT_52) + POSE_SOURCES
+# which rotation_euler slot of a head/eye control carries which tracked angle (retarget.py composes them)
+POSE_AXIS: dict[str, int] = {"pitch": 0, "yaw": 1, "roll": 2}
 
 _SIDE_WORDS = {"l": "L", "left": "L", "r": "R", "right": "R"}
 # VALID/Rocketbox glue the side letter to a lower-case facial word: LeyeClose, RRbrowUp, Lsmile.
@@ -110,9 +112,9 @@ SYNONYMS: dict[str, tuple[tuple[str, float], ...]] = {
 
 # normalised pose source -> (which bone: "head" | "L" | "R", rotation_euler index)
 _POSE_TARGETS = {
-    ("headyaw", ""): ("head", 1), ("headpitch", ""): ("head", 0), ("headroll", ""): ("head", 2),
-    ("eyeyaw", "L"): ("L", 1), ("eyepitch", "L"): ("L", 0), ("eyeroll", "L"): ("L", 2),
-    ("eyeyaw", "R"): ("R", 1), ("eyepitch", "R"): ("R", 0), ("eyeroll", "R"): ("R", 2),
+    (f"{part}{angle}", side): (part if part == "head" else side, axis)
+    for part, side in (("head", ""), ("eye", "L"), ("eye", "R"))
+    for angle, axis in POSE_AXIS.items()
 }
 
 

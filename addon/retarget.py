@@ -23,9 +23,9 @@ from .mapping import Mapping
 from .resample import to_scene_frames
 from .tracks import Track, Tracks
 
-POSE_SOURCES = ("headYaw", "headPitch", "headRoll", "leftEyeYaw", "leftEyePitch", "rightEyeYaw", "rightEyePitch")
-# which rotation_euler slot of a head/eye bone control carries which tracked angle (naming.py's rows)
-_SLOT = {0: "pitch", 1: "yaw", 2: "roll"}
+from .naming import POSE_AXIS, POSE_SOURCES
+
+_SLOT = {axis: angle for angle, axis in POSE_AXIS.items()}   # rotation_euler slot -> tracked angle
 
 
 @dataclass

@@ -188,14 +188,16 @@ class FaceTracker:
         self.dormant = keep
 
         # 1. propagate tracked faces from their previous landmarks
-        observed: list[tuple[_Live, np.ndarray, float, bool, roi_mod.Roi]] = []
+        # (track, landmarks, presence, from the detector, crop, landmark box)
+        observed: list[tuple[_Live, np.ndarray, float, bool, roi_mod.Roi, np.ndarray]] = []
         lost = False
         for live in self.active:
             base = roi_mod.from_landmarks(live.landmarks)
             fit = self._fit(image, base, first=roi_mod.adjusted(base, *live.adjust))
             if fit is not None:
                 live.adjust = (fit[1].angle - base.angle, fit[1].side / base.side)
-                observed.append((live, fit[0].landmarks, fit[0].presence, False, fit[1]))
+                lms = fit[0].landmarks
+                observed.append((live, lms, fit[0].presence, False, fit[1], roi_mod.landmark_box(lms)))
             else:
                 lost = True
                 self.dormant.append(live)
@@ -203,7 +205,7 @@ class FaceTracker:
 
         # 2. detect when needed
         if lost or not self.active or self.scheduled(index, cut):
-            boxes = [roi_mod.landmark_box(o[1]) for o in observed]
+            boxes = [o[5] for o in observed]
             for det in self._detect(image, detections):
                 if len(observed) >= opt.max_faces:
                     break
@@ -221,23 +223,22 @@ class FaceTracker:
                     continue
                 live = self._revive(box) or _Live(self._new_id(), _Buffer(), res.landmarks, index, self.shot)
                 self.active.append(live)
-                observed.append((live, res.landmarks, res.presence, True, roi))
+                observed.append((live, res.landmarks, res.presence, True, roi, box))
                 boxes.append(box)
 
         # 3. drop duplicates (two tracks converged on one face): keep the older id
         observed.sort(key=lambda o: o[0].id)
         kept: list = []
         for o in observed:
-            box = roi_mod.landmark_box(o[1])
-            if any(box_iou(box, roi_mod.landmark_box(k[1])) > opt.duplicate_iou for k in kept):
+            if any(box_iou(o[5], k[5]) > opt.duplicate_iou for k in kept):
                 self._end(o[0])
                 continue
             kept.append(o)
         self.active = [o[0] for o in kept]
 
         # 4. per-face results: the row now, head pose and coefficients from the worker thread
-        for live, lms, presence, detected, roi in kept:
-            live.buffer.append(frames=index, box=roi_mod.landmark_box(lms), presence=presence, detected=detected,
+        for live, lms, presence, detected, roi, box in kept:
+            live.buffer.append(frames=index, box=box, presence=presence, detected=detected,
                                landmarks=lms)
             job = self._worker.submit(self._analyse, FaceObservation(image, lms, roi), w, h)
             self._pending.append((live.buffer, live.buffer.n - 1, job))
