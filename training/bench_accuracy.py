@@ -181,8 +181,9 @@ def gates(v: dict, real: dict) -> list[tuple[str, bool, str]]:
          ("detection ≥ 98 % of frames", m["detection"] >= 0.98, f"{100 * m['detection']:.1f} %")]
     ob = real.get("obama.mp4")
     if ob:
-        g.append(("obama: jawOpen vs lip gap r ≥ baseline", ob["mimic"]["r_jawOpen"] >= ob["mediapipe"]["r_jawOpen"],
-                  f"{ob['mimic']['r_jawOpen']:.3f} vs {ob['mediapipe']['r_jawOpen']:.3f}"))
+        for ch in LIP_CHANNELS:      # the issue: "its jawOpen (and lip-gap channels) follow the lip gap"
+            a, c = ob["mimic"]["r_" + ch], ob["mediapipe"]["r_" + ch]
+            g.append((f"obama: {ch} vs lip gap r ≥ baseline", a >= c, f"{a:.3f} vs {c:.3f}"))
         g.append(("obama: jitter ≤ baseline", ob["mimic"]["jitter"] <= ob["mediapipe"]["jitter"],
                   f"{ob['mimic']['jitter']:.4f} vs {ob['mediapipe']['jitter']:.4f}"))
     return g

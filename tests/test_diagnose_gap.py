@@ -1,0 +1,60 @@
+"""The crop and eye-frame geometry of training/diagnose_gap.py (the image second-stage experiment).
+
+* ``similarity`` takes the two source points exactly onto the targets;
+* ``face_crops`` puts each eye's outer corner on the crop's left (the subject's left eye mirrored):
+  a bright dot painted at both outer corners lands on the same crop pixel;
+* ``eye_frame`` puts the corners at (-0.5, 0) and (0.5, 0) whatever the eye's position, size and roll.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+cv2 = pytest.importorskip("cv2")
+
+
+def _landmarks(centre=(128.0, 120.0), eye_dist=60.0, roll_deg=12.0) -> np.ndarray:
+    """478 points with plausible eye and mouth corners (image px), rolled about the face centre."""
+    lm = np.zeros((478, 3))
+    c = np.asarray(centre)
+    pts = {33: (-eye_dist / 2 - 14, 0), 133: (-eye_dist / 2 + 14, 0), 362: (eye_dist / 2 - 14, 0),
+           263: (eye_dist / 2 + 14, 0), 61: (-22, 55), 291: (22, 55)}
+    a = np.radians(roll_deg)
+    rot = np.array([[np.cos(a), -np.sin(a)], [np.sin(a), np.cos(a)]])
+    for i, p in pts.items():
+        lm[i, :2] = c + rot @ np.asarray(p, float)
+    return lm
+
+
+def test_similarity_maps_the_two_points():
+    from training.diagnose_gap import similarity
+    src = np.array([[10.0, 20.0], [50.0, 35.0]])
+    dst = np.array([[5.0, 13.2], [27.0, 13.2]])
+    m = similarity(src, dst)
+    got = src @ m[:, :2].T + m[:, 2]
+    assert np.allclose(got, dst, atol=1e-9)
+
+
+def test_eye_crops_are_mirrored_onto_one_layout():
+    from training.diagnose_gap import EYE_CROP, MOUTH_CROP, face_crops
+    lm = _landmarks()
+    grey = np.zeros((256, 256), np.float32)
+    for i in (33, 263):                       # the outer corners of both eyes
+        cv2.circle(grey, (int(round(lm[i, 0])), int(round(lm[i, 1]))), 2, 1.0, -1)
+    eyes, mouth = face_crops(grey, lm)
+    assert eyes.shape == (2,) + EYE_CROP and mouth.shape == MOUTH_CROP
+    peaks = [np.unravel_index(np.argmax(e), e.shape) for e in eyes]
+    # the dot is on the left of both crops, at the corner's target (x = 5, y = 0.55 h), within a pixel
+    for y, x in peaks:
+        assert abs(x - 5) <= 1 and abs(y - EYE_CROP[0] * 0.55) <= 1.5
+    assert eyes[0].max() > 0.3 and eyes[1].max() > 0.3
+
+
+@pytest.mark.parametrize("roll", [0.0, 25.0, -40.0])
+def test_eye_frame_normalises_position_size_and_roll(roll):
+    from training.diagnose_gap import eye_frame
+    lm = _landmarks(centre=(90.0, 140.0), eye_dist=45.0, roll_deg=roll)[None]
+    pts = lm[:, [33, 133], :2]
+    f = eye_frame(pts, lm, 33, 133)           # (1, 4): x of both points, then y of both
+    assert np.allclose(f[0], [-0.5, 0.5, 0.0, 0.0], atol=1e-9)
