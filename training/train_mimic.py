@@ -409,11 +409,14 @@ def write_card(cfg: dict, path: Path) -> None:
         "- **Data:** no real data. Analytic samples from `training/synth_landmarks.py` (ICT model at the measured "
         "landmark↔surface correspondences, landmark noise measured on renders: "
         f"{cfg.get('analytic_samples', 0):,} samples), then fine-tuning on the rendered train split "
-        f"(`training/render_ict.py`, {cfg.get('render_train', 0)} renders, {cfg.get('render_dev', 0)} held out as dev). "
+        f"(`training/render_ict.py`, {cfg.get('render_train', 0)} renders, {cfg.get('render_dev', 0)} held out as dev "
+        "(index % 5 == 4); train-split indices " + ", ".join(f"{a}-{b}" for a, b in cfg.get("render_indices", []))
+        + "). "
         "The held-out `val` sequences are used only by the benchmark.",
         f"- **Training command:** `{cfg.get('command', '')}` ({cfg.get('train_minutes', 0):.0f} min on 2 shared CPU "
         "cores, torch 1 thread + 1 data worker).",
-        "- **Loss:** L1 to the true parameters (expression entries whose truth is > 0.1 weighted ×3: the targets "
+        "- **Loss:** L1 to the true parameters (expression entries whose truth is > 0.1 weighted "
+        f"×{1 + cfg.get('active_weight', 2.0):g}: the targets "
         "are sparse) with a weight decaying over epochs (exp(-epoch/10), floored at 0.3) plus an L1 "
         "landmark-reprojection loss (landmarks rebuilt through the linear ICT model, projected with the sample's "
         "camera, scaled and shifted onto the clean projection, in cm).",
@@ -424,6 +427,9 @@ def write_card(cfg: dict, path: Path) -> None:
             f"{k} {v:.4g}" if isinstance(v, float) else f"{k} {v}" for k, v in m.items()) + ".",
         "- **Benchmark:** `python cli.py bench-accuracy` (docs/benchmarks.md, section accuracy) compares it with "
         "the MediaPipe baseline on the held-out val renders and on real clips.",
+        "- **Where it loses:** docs/benchmarks.md, sections accuracy (the issue's gates it misses) and gap "
+        "(`python training/diagnose_gap.py`: analytic vs real landmark readings, identity, eye information, an "
+        "image second stage, fine-tuning on renders).",
         "- **Limits:** trained on synthetic ICT faces only; real faces outside the ICT identity space, occlusions, "
         "glasses and extreme poses (beyond ±45° yaw, ±25° pitch, ±15° roll) are untested by the training data; "
         "tongueOut is not produced.",
@@ -449,7 +455,7 @@ def parse(argv=None):
     ap.add_argument("--tau", type=float, default=10.0)
     ap.add_argument("--param-floor", type=float, default=0.3)
     ap.add_argument("--w-rot", type=float, default=2.0)
-    ap.add_argument("--active-weight", type=float, default=2.0,
+    ap.add_argument("--active-weight", type=float, default=5.0,
                     help="extra L1 weight of expression entries whose truth is > 0.1 (sparse targets)")
     ap.add_argument("--finetune-steps", type=int, default=120, help="steps per fine-tuning epoch")
     ap.add_argument("--render-batch", type=int, default=192, help="renders per fine-tuning batch (rest analytic)")
@@ -504,7 +510,8 @@ def main(argv=None) -> dict:
     if a.finetune_epochs:
         ft = finetune(tr, gen, stream, a, steps)
         meta["analytic_samples"] += ft.get("analytic_samples", 0)
-        meta.update(render_train=ft.get("render_train", 0), render_dev=ft.get("render_dev", 0))
+        meta.update(render_train=ft.get("render_train", 0), render_dev=ft.get("render_dev", 0),
+                    render_indices=ft.get("render_indices", []))
     final = evaluate(tr, vb)
     minutes = (time.perf_counter() - t_start) / 60
     cmd = "python training/train_mimic.py" + ("" if argv is None else " " + " ".join(argv))
@@ -513,7 +520,7 @@ def main(argv=None) -> dict:
     metrics = {"analytic_val_" + k: v for k, v in final.items()}
     metrics.update({"tracks_" + k: v for k, v in track_metrics.items()})
     metrics.update({k: v for k, v in ft.items() if k.startswith("dev_")})
-    meta.update(command=cmd, seed=a.seed, train_minutes=round(minutes, 1), metrics=metrics,
+    meta.update(command=cmd, seed=a.seed, active_weight=a.active_weight, train_minutes=round(minutes, 1), metrics=metrics,
                 tiny=bool(a.tiny),
                 hint_sigma=[round(float(v), 4) for v in tr.hint_sigma], log=tr.log,
                 torch=torch.__version__)
@@ -523,9 +530,12 @@ def main(argv=None) -> dict:
                      indent=1), flush=True)
     if not a.tiny:
         write_card(cfg, Path(a.card) if a.card else CARD)
-    weights = Path(a.out) / f"{NAME}.pt" if a.tiny else ROOT / ".cache" / "train_mimic" / f"{NAME}.pt"
+    # the torch weights (not committed): the bundled model's in .cache/train_mimic (diagnose_gap.py
+    # reads them), an experiment's beside its --out
+    bundled = Path(a.out).resolve() == OUT_DIR.resolve()
+    weights = ROOT / ".cache" / "train_mimic" / f"{NAME}.pt" if bundled else Path(a.out) / f"{NAME}.pt"
     weights.parent.mkdir(parents=True, exist_ok=True)
-    torch.save(tr.net.state_dict(), weights)          # the torch weights (not committed)
+    torch.save(tr.net.state_dict(), weights)
     return cfg
 
 
@@ -605,6 +615,15 @@ def select_postprocess(onnx_path: Path, cfg: dict, gen, seed: int) -> dict:
     return {"best": best, "options": results}
 
 
+def index_ranges(index: np.ndarray) -> list[list[int]]:
+    """Sorted sample indices as inclusive [first, last] runs (which renders a model was tuned on)."""
+    i = np.unique(np.asarray(index, np.int64))
+    if not len(i):
+        return []
+    cut = np.nonzero(np.diff(i) != 1)[0]
+    return [[int(a), int(b)] for a, b in zip(np.r_[i[0], i[cut + 1]], np.r_[i[cut], i[-1]])]
+
+
 def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
     from training.correspondence import load_split
     try:
@@ -636,6 +655,7 @@ def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
         tr.net.load_state_dict(state)
         print("fine-tuning did not improve the dev renders: kept the pre-trained weights", flush=True)
     res = {"render_train": int(n_tr), "render_dev": int(dev.sum()), "finetune_kept": bool(keep),
+           "render_indices": index_ranges(np.asarray(d["index"])),
            "analytic_samples": a.finetune_epochs * ft_steps * (a.batch - a.render_batch)}
     res.update({"dev_" + k: v for k, v in (after if keep else before).items()})
     res.update({"dev_pretrained_" + k: v for k, v in before.items()})
