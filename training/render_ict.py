@@ -2,11 +2,12 @@
 
     python training/render_ict.py --split train --count 300 --size 256
     python training/render_ict.py --split val            # 8 sequences x 40 frames (held out)
+    python training/render_ict.py --split seqdev         # 6 more sequences, drawn like val: for tuning
     python training/render_ict.py --split neutral --count 24
     python training/render_ict.py --split grey --count 8  # untextured grey neutral faces
 
 Each sample ``i`` of a split is drawn from ``numpy.random.default_rng([seed, split code, i])``
-(val: one generator per sequence), so any chunk can be (re)rendered alone and the result does
+(val, seqdev: one generator per sequence), so any chunk can be (re)rendered alone and the result does
 not depend on the order. Samples are cached as ``.cache/ict_renders/<split>/<i:05d>.png`` and
 ``<i:05d>.npz`` (parameters, appearance, render time; then ``obs_*``: the tracker's reading);
 existing files are skipped (resumable; ``--start``/``--count`` select a chunk). ``--collect``
@@ -14,7 +15,7 @@ stacks a split into ``.cache/ict_renders/<split>.npz`` (see docs/dataset-ict.md)
 
 Observation runs the project's tracker (BlazeFace -> ROI -> 478 landmarks -> second ROI from
 the landmarks -> MediaPipe blendshapes), each train/neutral/grey image on its own (a shot cut
-before each), each val sequence in order as a video.
+before each), each val / seqdev sequence in order as a video.
 
 The face model has no texture: skin albedo, brows, lips, lash line, scalp hair and irises are
 painted by the shader from per-vertex fields computed on the neutral mesh (distance to the brow
@@ -39,8 +40,10 @@ from training import ict_params as P  # noqa: E402
 from training.ict_model import EyeRig, ICTModel, eyeball_centre  # noqa: E402
 
 CACHE = ROOT / ".cache" / "ict_renders"
-SPLITS = {"train": 1, "val": 2, "neutral": 3, "grey": 4}
+SPLITS = {"train": 1, "val": 2, "neutral": 3, "grey": 4, "seqdev": 5}
+SEQUENCE_SPLITS = ("val", "seqdev")     # sequences of VAL_FRAMES frames, tracked as videos
 VAL_SEQUENCES, VAL_FRAMES = 8, 40
+SEQDEV_SEQUENCES = 6
 HIDDEN_PARTS = ("Lacrimal fluid left", "Lacrimal fluid right", "Eye blend left", "Eye blend right",
                 "Eye occlusion left", "Eye occlusion right", "Eyelashes left", "Eyelashes right")
 
@@ -102,7 +105,7 @@ def sample_appearance(rng: np.random.Generator, grey: bool = False) -> dict:
 def sample(split: str, index: int, seed: int, size: int) -> tuple[dict, dict]:
     """(frame parameters, appearance) of sample ``index`` of ``split`` (deterministic)."""
     code = SPLITS[split]
-    if split == "val":
+    if split in SEQUENCE_SPLITS:
         seq, k = divmod(index, VAL_FRAMES)
         rng = np.random.default_rng([seed, code, seq])
         frames = P.sample_sequence(rng, VAL_FRAMES, size)
@@ -641,7 +644,7 @@ def observe_split(split: str, start: int, count: int, force: bool = False) -> No
     """Add the tracker's reading (obs_*) to every rendered sample of the range that lacks one."""
     import cv2  # noqa: PLC0415
     indices = [i for i in range(start, start + count) if sample_path(split, i).with_suffix(".npz").exists()]
-    if split == "val":   # whole sequences only, in order
+    if split in SEQUENCE_SPLITS:   # whole sequences only, in order
         seqs = sorted({i // VAL_FRAMES for i in indices})
         groups = [list(range(s * VAL_FRAMES, (s + 1) * VAL_FRAMES)) for s in seqs]
         groups = [g for g in groups if all(sample_path(split, i).with_suffix(".npz").exists() for i in g)]
@@ -657,10 +660,10 @@ def observe_split(split: str, start: int, count: int, force: bool = False) -> No
         return
     obs = Observer()
     t0, n = time.perf_counter(), 0
-    for chunk in (pending if split == "val" else [sum(pending[k:k + 50], []) for k in range(0, len(pending), 50)]):
+    for chunk in (pending if split in SEQUENCE_SPLITS else [sum(pending[k:k + 50], []) for k in range(0, len(pending), 50)]):
         images = [cv2.imread(str(sample_path(split, i).with_suffix(".png"))) for i in chunk]
         recs = [dict(np.load(sample_path(split, i).with_suffix(".npz"))) for i in chunk]
-        res = obs.observe(images, [r["gt_box"] for r in recs], video=(split == "val"))
+        res = obs.observe(images, [r["gt_box"] for r in recs], video=split in SEQUENCE_SPLITS)
         for i, rec, r in zip(chunk, recs, res):
             rec.update(empty_observation())
             rec.update(r)
@@ -694,7 +697,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--split", choices=sorted(SPLITS), default="train")
     ap.add_argument("--start", type=int, default=0)
-    ap.add_argument("--count", type=int, default=None, help="samples (default: train 300, val 320, neutral 24, grey 8)")
+    ap.add_argument("--count", type=int, default=None, help="samples (default: train 300, val 320, seqdev 240, neutral 24, grey 8)")
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
     ap.add_argument("--threads", type=int, default=2)
@@ -705,6 +708,7 @@ def main(argv=None) -> None:
     ap.add_argument("--collect", action="store_true", help="stack the split into .cache/ict_renders/<split>.npz")
     a = ap.parse_args(argv)
     count = a.count if a.count is not None else {"train": 300, "val": VAL_SEQUENCES * VAL_FRAMES,
+                                                  "seqdev": SEQDEV_SEQUENCES * VAL_FRAMES,
                                                   "neutral": 24, "grey": 8}[a.split]
     if a.observe_only or a.reobserve:
         observe_split(a.split, a.start, count, force=a.reobserve)

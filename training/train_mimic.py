@@ -395,7 +395,8 @@ def write_card(cfg: dict, path: Path) -> None:
         f"expression weights, head rotation and the first {cfg['k_identity']} ICT identity weights. Used by the "
         "estimator `mimic` (`addon/estimators/mimic.py`), which maps the 53 ICT channels to ARKit's 52 "
         "(browInnerUp / cheekPuff = mean of ICT's _L/_R; tongueOut not produced). Per-track post-processing, "
-        "chosen by the training script on analytic dev sequences (`select_postprocess`): personalisation "
+        f"chosen by the training script on {cfg.get('postprocess_selected_on', 'analytic sequences')} "
+        "(`select_postprocess`; the lowest MAE all + active): personalisation "
         f"(identity = median of the per-frame estimates, every frame read again with it) "
         f"{'on' if cfg.get('personalise') else 'off'}, temporal smoothing kernel {cfg.get('smoothing', [1.0])}.",
         "- **Architecture:** `training/mimic_model.py`: landmarks frontalised (3-D similarity fit of the ICT "
@@ -547,7 +548,8 @@ def postprocess(out: Path, gen, seed: int) -> dict:
     cfg["personalise"] = sel["best"]["personalise"]
     cfg["smoothing"] = sel["best"]["smoothing"]
     cfg["postprocess_selection"] = sel["options"]
-    print("track post-processing on analytic dev sequences:", json.dumps(sel["options"]), flush=True)
+    cfg["postprocess_selected_on"] = sel["selected_on"]
+    print(f"track post-processing on {sel['selected_on']}:", json.dumps(sel["options"]), flush=True)
     path.write_text(json.dumps(cfg, indent=1) + "\n")
     return cfg
 
@@ -579,9 +581,27 @@ def dev_sequences(gen, n_seq: int, frames: int, seed: int) -> list[dict]:
     return out
 
 
+def rendered_dev_sequences() -> list[dict]:
+    """The ``seqdev`` renders (``render_ict.py --split seqdev``: sequences drawn like val, other
+    seeds) as tracked sequences (found frames, in order); [] when they are not rendered."""
+    from training.correspondence import load_split
+    try:
+        d = load_split("seqdev")
+    except FileNotFoundError:
+        return []
+    out = []
+    for s in np.unique(d["sequence"]):
+        rows = np.nonzero((d["sequence"] == s) & d["obs_found"].astype(bool))[0]
+        rows = rows[np.argsort(d["sequence_frame"][rows])]
+        if len(rows):
+            out.append({"landmarks": d["obs_landmarks"][rows].astype(np.float32), "expression": d["expression"][rows]})
+    return out
+
+
 def select_postprocess(onnx_path: Path, cfg: dict, gen, seed: int) -> dict:
-    """Choose the track post-processing (personalisation on/off, smoothing kernel) on analytic dev
-    sequences: the lowest MAE (all + active entries) wins. Returns the figures of every option."""
+    """Choose the track post-processing (personalisation on/off, smoothing kernel) on dev sequences:
+    the rendered ``seqdev`` sequences when they exist, else analytic ones drawn like val; the lowest
+    MAE (all + active entries) wins. Returns the figures of every option and what was used."""
     import onnxruntime as ort
     from mimic.addon.estimators.mimic import smooth
     sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
@@ -594,7 +614,10 @@ def select_postprocess(onnx_path: Path, cfg: dict, gen, seed: int) -> dict:
         on = np.full((n, 1), 0.0 if hint is None else 1.0, np.float32)
         return sess.run(None, {"landmarks": x, "identity_hint": h, "hint_on": on})
 
-    seqs = dev_sequences(gen, 6 if cfg.get("tiny") else 24, 40, seed)
+    seqs = [] if cfg.get("tiny") else rendered_dev_sequences()
+    used = f"{len(seqs)} rendered seqdev sequences" if seqs else "analytic sequences"
+    if not seqs:
+        seqs = dev_sequences(gen, 6 if cfg.get("tiny") else 24, 40, seed)
     results = {}
     for pers in (False, True):
         for kname, kern in KERNELS.items():
@@ -612,7 +635,7 @@ def select_postprocess(onnx_path: Path, cfg: dict, gen, seed: int) -> dict:
             results[f"personalise={pers},smoothing={kname}"] = {
                 "personalise": pers, "smoothing": kern, "mae": float(err.mean()), "mae_active": float(err[act].mean())}
     best = min(results.values(), key=lambda r: r["mae"] + r["mae_active"])
-    return {"best": best, "options": results}
+    return {"best": best, "options": results, "selected_on": used}
 
 
 def index_ranges(index: np.ndarray) -> list[list[int]]:
