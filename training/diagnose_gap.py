@@ -27,6 +27,9 @@ ARKit's channels like the benchmark (ICT _L/_R splits averaged, tongueOut ignore
    appearance).
 7. **A more faithful noise**: the network fine-tuned on analytic samples whose noise is the ``fit``
    renders' own residuals (the noise model's mean + a random render's unexplained residual), dev scores.
+8. **The landmark model's own features**: kernel ridge (linear kernel; fit on ``fit``, scored on
+   ``dev``) from the landmark network's penultimate feature map (128 x 2 x 2, of which the 478
+   landmarks are a linear read-out) and from an earlier one (128 x 4 x 4), on the tracker's crop.
 """
 from __future__ import annotations
 
@@ -308,6 +311,52 @@ def residual_predictability(gen, d: dict, folds: int = 5) -> dict:
     return out
 
 
+FEATURE_MAPS = {"penultimate (128x2x2)": ("model_5/model_4/model_3/p_re_lu_194/add", (1, 128, 2, 2)),
+                "earlier (128x4x4)": ("model_5/model_4/model_3/add_80/add", (1, 128, 4, 4))}
+
+
+def landmark_features(images: list, lm: np.ndarray) -> dict[str, np.ndarray]:
+    """The landmark network's inner feature maps (flattened) on each render's tracking crop."""
+    import onnx
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+    from mimic.addon import runtime
+    from mimic.addon.landmarker import INPUT_SIZE
+    from mimic.addon.roi import from_landmarks
+    model = onnx.load(str(runtime.model_path("face_landmarks_detector")))
+    for name, shape in FEATURE_MAPS.values():
+        model.graph.output.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, list(shape)))
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = 1
+    sess = ort.InferenceSession(model.SerializeToString(), opts, providers=["CPUExecutionProvider"])
+    inp = sess.get_inputs()[0].name
+    n_out = len(sess.get_outputs())
+    out: dict[str, list] = {k: [] for k in FEATURE_MAPS}
+    for im, p in zip(images, lm):
+        crop = from_landmarks(p).crop(im, INPUT_SIZE)
+        x = cv2.cvtColor(crop, cv2.COLOR_BGR2RGB).astype(np.float32)[None] / 255.0
+        res = sess.run(None, {inp: x})
+        for k, r in zip(FEATURE_MAPS, res[n_out - len(FEATURE_MAPS):]):
+            out[k].append(r.ravel())
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def kernel_ridge_scores(x: np.ndarray, truth: np.ndarray, fit: np.ndarray) -> tuple[float, float]:
+    """Best (over the ridge weight, by dev active MAE) dev scores of a linear-kernel ridge fit."""
+    mu, sd = x[fit].mean(0), x[fit].std(0) + 1e-6
+    z = (x - mu) / sd
+    k = z @ z[fit].T / x.shape[1]
+    y = truth.astype(np.float64)
+    ym = y[fit].mean(0)
+    best = None
+    for lam in (0.01, 0.1, 1.0, 10.0):
+        a = np.linalg.solve(k[fit] + lam * np.eye(int(fit.sum())), y[fit] - ym)
+        cand = scores(k[~fit] @ a + ym, truth[~fit])
+        if best is None or cand[1] < best[1]:
+            best = cand
+    return best
+
+
 # -- the report ------------------------------------------------------------------------------------------
 def run() -> dict:
     from training.correspondence import load_split
@@ -364,6 +413,9 @@ def run() -> dict:
                           "ridge_both": ridge_eye_scores(np.c_[mesh, refined], y, fit)}
     res["eyes"] = eye_rows
     print(f"eye information: {time.perf_counter() - t0:.0f} s", flush=True)
+    # 8. the landmark network's own features (reads the images again; reported after 7)
+    res["landmark_features"] = {k: kernel_ridge_scores(v, truth, fit)
+                                for k, v in landmark_features(images, lm).items()}
     # 4. the image second stage, learning curve
     greys = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0 for im in images]
     crops = [face_crops(g, p) for g, p in zip(greys, lm)]
@@ -434,6 +486,9 @@ def report(res: dict) -> str:
         lines += ["", "Fine-tuning on analytic samples carrying the fit renders' own residuals (the noise model's "
                   "mean + a random fit render's unexplained residual; lr 5e-4, batch 256), dev renders: "
                   + ", ".join(f"step {s}: {a:.4f} / {b:.3f}" for s, a, b in tp) + "."]
+    lines += ["", "The landmark network's own inner features (kernel ridge on the fit renders; dev): "
+              + "; ".join(f"{k}: {f(v)}" for k, v in res["landmark_features"].items())
+              + f" (the network on the 478 landmarks: {f(dm['renders']['mimic'])})."]
     lines.append("<!-- /gap -->")
     return "\n".join(lines) + "\n"
 
