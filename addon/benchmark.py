@@ -27,6 +27,8 @@ from .shots import ShotCutDetector
 from .video import open_source, write_video
 
 ROOT = Path(__file__).resolve().parent.parent
+# the own estimator's network (``--estimator mimic``, in place of the blendshapes): timed, not in the default pipeline
+OWN_ESTIMATOR = "mimic estimator (instead of blendshapes)"
 
 
 def _median_ms(fn, items, repeat: int = 3) -> float:
@@ -67,6 +69,7 @@ def stage_times(clip: Path, sample: int = 120) -> dict[str, float]:
             break
     lm = FaceLandmarker()
     est = create("mediapipe")
+    own = create("mimic")
     # landmarks tracked from frame to frame, as in the pipeline
     first = FaceDetector(SHORT_RANGE)(frames[0])[0]
     rois, results, current = [], [], roi_mod.from_detection(first.box, first.keypoints)
@@ -81,6 +84,7 @@ def stage_times(clip: Path, sample: int = 120) -> dict[str, float]:
         "shot-cut features": _median_ms(lambda img: ShotCutDetector().push(img), frames),
         "crop 256 + landmarks": _median_ms(lambda p: lm(p[0], p[1]), pairs),
         "blendshapes": _median_ms(lambda p: est.estimate(FaceObservation(p[0], p[2].landmarks, p[1])), pairs),
+        OWN_ESTIMATOR: _median_ms(lambda p: own.estimate(FaceObservation(p[0], p[2].landmarks, p[1])), pairs),
         "head pose + gaze": _median_ms(lambda p: pose.head_pose(p[2].landmarks, 1280, 720), pairs),
         "detection, short range": _median_ms(FaceDetector(SHORT_RANGE), frames[:30]),
         "detection, full range": _median_ms(FaceDetector(FULL_RANGE), frames[:30]),
@@ -110,7 +114,7 @@ def run(media: Path, frames: int = 600) -> dict:
     walls, stats = end_to_end(clip, frames)
     wall = statistics.median(walls)
     fps = frames / wall
-    per_frame = {k: v for k, v in stages.items() if not k.startswith("detection")}
+    per_frame = {k: v for k, v in stages.items() if not k.startswith("detection") and k != OWN_ESTIMATOR}
     slowest = max(per_frame, key=per_frame.get)
     slowest_rate = 1000.0 / per_frame[slowest]
     return {"clip": clip, "frames": frames, "stages": stages, "walls": walls, "fps": fps,

@@ -123,10 +123,8 @@ class MimicEstimator(Estimator):
         self.produces = self.to_arkit.sum(0) > 0
         self.smoothing = list(cfg.get("smoothing", [1.0]))
 
-    def predict(self, landmarks: np.ndarray, identity: np.ndarray | None = None, batch: int = 256) -> dict:
-        """Batched reading of (N, 478, 3) landmarks: ICT ``expression`` (N, 53), camera-space
-        ``rotation`` (N, 3, 3) and ``euler`` (N, 3) (yaw, pitch, roll as ``pose.py``), ``identity``
-        (N, K). ``identity`` (K,) given: the personalised pass with that identity."""
+    def _run(self, landmarks: np.ndarray, identity: np.ndarray | None, batch: int = 256):
+        """Normalised network outputs: (expression (N, 53), rotation correction, identity, fitted rotation)."""
         x, r_fit, _, _ = normalise(landmarks, self.rigid, self.reference, self.z_scale)
         n = len(x)
         hint = np.zeros((n, self.k), np.float32)
@@ -134,8 +132,18 @@ class MimicEstimator(Estimator):
         if identity is not None:
             hint[:] = np.asarray(identity, np.float32)[: self.k]
             on[:] = 1.0
-        outs = [self.model(x[a:a + batch], hint[a:a + batch], on[a:a + batch]) for a in range(0, n, batch)]
-        expr, rot, ident = (np.concatenate([o[i] for o in outs]) for i in range(3))
+        if n <= batch:
+            expr, rot, ident = self.model(x, hint, on)
+        else:
+            outs = [self.model(x[a:a + batch], hint[a:a + batch], on[a:a + batch]) for a in range(0, n, batch)]
+            expr, rot, ident = (np.concatenate([o[i] for o in outs]) for i in range(3))
+        return expr, rot, ident, r_fit
+
+    def predict(self, landmarks: np.ndarray, identity: np.ndarray | None = None, batch: int = 256) -> dict:
+        """Batched reading of (N, 478, 3) landmarks: ICT ``expression`` (N, 53), camera-space
+        ``rotation`` (N, 3, 3) and ``euler`` (N, 3) (yaw, pitch, roll as ``pose.py``), ``identity``
+        (N, K). ``identity`` (K,) given: the personalised pass with that identity."""
+        expr, rot, ident, r_fit = self._run(landmarks, identity, batch)
         r = r_fit @ rot.astype(np.float64)          # the network refines the fitted rotation
         return {"expression": expr, "rotation": r, "euler": rotation_to_euler_batch(r), "identity": ident}
 
@@ -145,7 +153,7 @@ class MimicEstimator(Estimator):
         return out
 
     def estimate(self, face: FaceObservation) -> np.ndarray:
-        return self.arkit(self.predict(face.landmarks[None])["expression"])[0]
+        return self.arkit(self._run(face.landmarks[None], None)[0])[0]      # per frame: expression only
 
     def track_identity(self, landmarks: np.ndarray) -> np.ndarray:
         """The actor's identity (K,): median of the per-frame estimates over the track."""
