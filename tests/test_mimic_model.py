@@ -167,3 +167,36 @@ def test_bundled_model_beats_baseline(generator):
     # a clear win per frame, without the per-track personalisation and smoothing (the issue's gate of
     # 0.5x on the val renders is scored by bench_accuracy.py, docs/benchmarks.md)
     assert mae_act["mimic"] <= 0.7 * mae_act["mediapipe"], mae_act
+
+
+def test_rendered_dev_sequences_group_and_order(monkeypatch):
+    """``seqdev`` renders become one sequence each, frames in order, frames without a face left out."""
+    from training import correspondence, train_mimic
+    rng = np.random.default_rng(3)
+    seq = np.array([1, 0, 1, 0, 1, 0])
+    frame = np.array([2, 1, 0, 0, 1, 2])
+    found = np.array([True, True, True, True, False, True])
+    lms = rng.normal(size=(6, 478, 3)).astype(np.float32)
+    expr = rng.random((6, 53)).astype(np.float32)
+    fake = {"sequence": seq, "sequence_frame": frame, "obs_found": found, "obs_landmarks": lms, "expression": expr}
+    monkeypatch.setattr(correspondence, "load_split", lambda split: fake if split == "seqdev" else {})
+    out = train_mimic.rendered_dev_sequences()
+    assert len(out) == 2
+    np.testing.assert_array_equal(out[0]["landmarks"], lms[[3, 1, 5]])      # sequence 0: frames 0, 1, 2
+    np.testing.assert_array_equal(out[1]["landmarks"], lms[[2, 0]])         # sequence 1: frame 1 had no face
+    np.testing.assert_array_equal(out[1]["expression"], expr[[2, 0]])
+
+
+def test_rendered_dev_sequences_absent(monkeypatch):
+    from training import correspondence, train_mimic
+
+    def missing(split):
+        raise FileNotFoundError(split)
+    monkeypatch.setattr(correspondence, "load_split", missing)
+    assert train_mimic.rendered_dev_sequences() == []
+
+
+def test_index_ranges():
+    from training.train_mimic import index_ranges
+    assert index_ranges(np.array([5, 0, 1, 2, 4000, 4001, 7, 6])) == [[0, 2], [5, 7], [4000, 4001]]
+    assert index_ranges(np.array([], int)) == []
