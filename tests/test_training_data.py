@@ -267,3 +267,29 @@ print('FRACTION', (img[y[ok], x[ok]].max(1) > 20).mean())
     assert out.returncode == 0, out.stderr[-2000:]
     frac = float(out.stdout.split("FRACTION")[-1])
     assert frac > 0.97
+
+
+def test_lash_option_adds_the_eyelash_cards(model):
+    """``Scene(lashes=a)`` renders ICT's eyelash cards with their own material (alpha ``a``); the
+    default leaves them out, as in the committed datasets (subprocess: bpy's factory reset)."""
+    pytest.importorskip("bpy")
+    script = f"""
+import sys; sys.path.insert(0, {str(ROOT)!r})
+import numpy as np
+from training import render_ict as R
+from training.ict_model import ICTModel
+m = ICTModel({str(ICT)!r})
+for lashes in (0.0, 0.35):
+    s = R.Scene(m, 32, samples=1, threads=1, lashes=lashes)
+    idx = np.zeros(len(s.mesh.polygons), np.int32)
+    s.mesh.polygons.foreach_get("material_index", idx)
+    lash = [i for i, mat in enumerate(s.mesh.materials) if mat.name.startswith("lash")][0]
+    alpha = s.mesh.materials[lash].node_tree.nodes["Principled BSDF"].inputs["Alpha"].default_value
+    print("LASH", lashes, int((idx == lash).sum()), round(alpha, 3), s.scene.cycles.transparent_max_bounces)
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-2000:]
+    rows = [line.split()[1:] for line in out.stdout.splitlines() if line.startswith("LASH")]
+    (a0, n0, al0, tb0), (a1, n1, al1, tb1) = rows
+    assert int(n0) == 0 and int(n1) > 100          # the cards' faces appear only when asked for
+    assert float(al1) == 0.35 and int(tb1) > 0 and int(tb0) == 0

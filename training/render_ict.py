@@ -44,8 +44,9 @@ SPLITS = {"train": 1, "val": 2, "neutral": 3, "grey": 4, "seqdev": 5}
 SEQUENCE_SPLITS = ("val", "seqdev")     # sequences of VAL_FRAMES frames, tracked as videos
 VAL_SEQUENCES, VAL_FRAMES = 8, 40
 SEQDEV_SEQUENCES = 6
+LASH_PARTS = ("Eyelashes left", "Eyelashes right")
 HIDDEN_PARTS = ("Lacrimal fluid left", "Lacrimal fluid right", "Eye blend left", "Eye blend right",
-                "Eye occlusion left", "Eye occlusion right", "Eyelashes left", "Eyelashes right")
+                "Eye occlusion left", "Eye occlusion right") + LASH_PARTS
 
 
 # -- parameters --------------------------------------------------------------------------------
@@ -224,7 +225,9 @@ def paint_fields(model: ICTModel) -> dict[str, np.ndarray]:
 class Scene:
     """One bpy scene holding the ICT mesh, its materials, two sun lights, a camera and a world."""
 
-    def __init__(self, model: ICTModel, size: int, samples: int = 16, threads: int = 2):
+    def __init__(self, model: ICTModel, size: int, samples: int = 16, threads: int = 2, lashes: float = 0.0):
+        """``lashes``: opacity of ICT's eyelash cards (dark; 0 = not rendered, as in the committed
+        datasets; an experiment option: see docs/dataset-ict.md)."""
         import bpy  # noqa: PLC0415
 
         self.bpy = bpy
@@ -256,9 +259,11 @@ class Scene:
         self.size = size
 
         # mesh (all vertices; the hidden see-through layers get no faces)
+        self.lashes = float(lashes)
         hidden = np.zeros(model.n_vertices, bool)
         for part in HIDDEN_PARTS:
-            hidden[model.part(part)] = True
+            if not (self.lashes > 0 and part in LASH_PARTS):
+                hidden[model.part(part)] = True
         faces, mats = [], []
         part_material = self._part_materials()
         for f in range(len(model.face_sizes)):
@@ -281,7 +286,7 @@ class Scene:
         self.obj = bpy.data.objects.new("ict", mesh)
         sc.collection.objects.link(self.obj)
         self.nodes: dict[str, object] = {}
-        for name in ("skin", "mouth", "gums", "teeth", "eye"):
+        for name in ("skin", "mouth", "gums", "teeth", "eye", "lash"):
             mesh.materials.append(getattr(self, f"_material_{name}")())
 
         cam = bpy.data.cameras.new("cam")
@@ -308,6 +313,8 @@ class Scene:
         out[m.part("Teeth")] = 3
         out[m.part("Eyeball left")] = 4
         out[m.part("Eyeball right")] = 4
+        for part in LASH_PARTS:
+            out[m.part(part)] = 5
         return out
 
     def _new_material(self, name):
@@ -443,6 +450,13 @@ class Scene:
 
     def _material_teeth(self):
         return self._flat_material("teeth", (0.7, 0.65, 0.55), 0.3)[0]
+
+    def _material_lash(self):
+        mat, _, bsdf = self._flat_material("lash", (0.01, 0.008, 0.007), 0.6)
+        if 0 < self.lashes < 1:
+            bsdf.inputs["Alpha"].default_value = self.lashes
+            self.scene.cycles.transparent_max_bounces = 8
+        return mat
 
     def _material_eye(self):
         mat, nt, bsdf = self._new_material("eye")
@@ -613,13 +627,13 @@ def _record(split: str, index: int, seed: int, frame: dict, app: dict) -> dict:
 
 
 def render_split(split: str, start: int, count: int, seed: int, size: int, samples: int, threads: int,
-                 observe: bool = True) -> None:
+                 observe: bool = True, lashes: float = 0.0) -> None:
     model = ICTModel()
     rig = EyeRig(model)
     out = CACHE / split
     out.mkdir(parents=True, exist_ok=True)
     todo = [i for i in range(start, start + count) if not sample_path(split, i).with_suffix(".npz").exists()]
-    scene = Scene(model, size, samples, threads) if todo else None
+    scene = Scene(model, size, samples, threads, lashes) if todo else None
     times = []
     for i in todo:
         frame, app = sample(split, i, seed, size)
@@ -631,7 +645,7 @@ def render_split(split: str, start: int, count: int, seed: int, size: int, sampl
         dt = time.perf_counter() - t0
         times.append(dt)
         rec = _record(split, i, seed, frame, app)
-        rec.update(render_seconds=dt, render_samples=samples, gt_box=gt_box(model, cam, frame))
+        rec.update(render_seconds=dt, render_samples=samples, render_lashes=float(lashes), gt_box=gt_box(model, cam, frame))
         _save(base, rec)
         print(f"{split} {i}: {dt:.2f} s", flush=True)
     if times:
@@ -683,7 +697,8 @@ def collect(split: str) -> Path:
                 recs.append({k: z[k] for k in z.files})
     if not recs:
         raise SystemExit(f"nothing observed in {CACHE / split}")
-    keys = [k for k in recs[0] if k not in ("split", "seed")]
+    common = set(recs[0]).intersection(*recs[1:])     # e.g. render_lashes is absent from older samples
+    keys = [k for k in recs[0] if k in common and k not in ("split", "seed")]
     data = {k: np.stack([np.asarray(r[k]) for r in recs]) for k in keys}
     data["split"] = np.array(split)
     data["seed"] = np.asarray(recs[0]["seed"])
@@ -706,14 +721,23 @@ def main(argv=None) -> None:
     ap.add_argument("--observe-only", action="store_true")
     ap.add_argument("--reobserve", action="store_true", help="recompute obs_* for existing renders")
     ap.add_argument("--collect", action="store_true", help="stack the split into .cache/ict_renders/<split>.npz")
+    ap.add_argument("--lashes", type=float, default=0.0,
+                    help="opacity of the eyelash cards (0: not rendered, as the committed datasets); use with --cache")
+    ap.add_argument("--cache", default=None, help="cache folder (default .cache/ict_renders)")
     a = ap.parse_args(argv)
+    if a.cache:
+        global CACHE
+        CACHE = Path(a.cache)
+    elif a.lashes:
+        ap.error("--lashes needs --cache: renders with lashes must not mix with the committed datasets")
     count = a.count if a.count is not None else {"train": 300, "val": VAL_SEQUENCES * VAL_FRAMES,
                                                   "seqdev": SEQDEV_SEQUENCES * VAL_FRAMES,
                                                   "neutral": 24, "grey": 8}[a.split]
     if a.observe_only or a.reobserve:
         observe_split(a.split, a.start, count, force=a.reobserve)
     elif not a.collect:
-        render_split(a.split, a.start, count, a.seed, a.size, a.samples, a.threads, observe=not a.no_observe)
+        render_split(a.split, a.start, count, a.seed, a.size, a.samples, a.threads, observe=not a.no_observe,
+                     lashes=a.lashes)
     if a.collect:
         collect(a.split)
 
