@@ -65,14 +65,12 @@ EYE_CROP, MOUTH_CROP = (24, 32), (32, 48)          # (height, width)
 
 # -- scoring ---------------------------------------------------------------------------------------
 def scores(pred_ict: np.ndarray, truth_ict: np.ndarray) -> tuple[float, float]:
-    """(MAE all entries, MAE active entries) in ARKit's scored channels."""
-    p = ict_to_arkit(np.clip(np.nan_to_num(pred_ict), 0, 1))[:, SCORED]
-    t = ict_to_arkit(truth_ict)[:, SCORED]
-    e = np.abs(p - t)
-    return float(e.mean()), float(e[t > 0.1].mean())
+    """(MAE all entries, MAE active entries) in ARKit's scored channels of ICT-space predictions."""
+    return arkit_scores(ict_to_arkit(np.clip(np.nan_to_num(pred_ict), 0, 1)), truth_ict)
 
 
 def arkit_scores(pred_arkit: np.ndarray, truth_ict: np.ndarray) -> tuple[float, float]:
+    """The same for predictions already in ARKit's 52 channels."""
     t = ict_to_arkit(truth_ict)[:, SCORED]
     e = np.abs(np.nan_to_num(pred_arkit[:, SCORED]) - t)
     return float(e.mean()), float(e[t > 0.1].mean())
@@ -111,13 +109,11 @@ def iris_points(session, image_bgr: np.ndarray, lm: np.ndarray) -> np.ndarray:
     64 px crop centred between the eye corners, 2.3 eye widths wide (the left eye mirrored)."""
     name = session.get_inputs()[0].name
     out = []
+    h = 32.0 / 2.3                                  # half the eye width in the 64 px crop
     for outer, inner, mirrored, _ in EYES:
-        a, b = lm[outer, :2].astype(np.float64), lm[inner, :2].astype(np.float64)
-        centre, width = (a + b) / 2, np.linalg.norm(b - a) * 2.3
-        d = (a - b) if mirrored else (b - a)
-        ang, s = -np.arctan2(d[1], d[0]), 64.0 / width
-        m = np.array([[s * np.cos(ang), -s * np.sin(ang), 0.0], [s * np.sin(ang), s * np.cos(ang), 0.0]])
-        m[:, 2] = 32.0 - m[:, :2] @ centre
+        left, right = [32.0 - h, 32.0], [32.0 + h, 32.0]
+        dst = np.array([right, left] if mirrored else [left, right])
+        m = similarity(lm[[outer, inner], :2].astype(np.float64), dst)
         crop = cv2.warpAffine(image_bgr, m, (64, 64), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
         if mirrored:
             crop = crop[:, ::-1]
@@ -252,8 +248,7 @@ def finetune(d: dict, fit: np.ndarray, transplant: bool = False, steps: int = 15
             params = gen.sample_params(256, rng)
             clean = gen.clean(params)
             noise = gen.noise_mean(params) + bank[rng.integers(0, len(bank), 256)]
-            lm_ = clean["landmarks"] + gen.from_face_frame(noise, clean["scale"], clean["angle"])
-            lm_[..., 2] -= lm_[:, :468, 2].mean(1, keepdims=True)
+            lm_ = gen.observe(params, rng, clean, noise=noise)
             s_ = dict(params, landmarks=lm_.astype(np.float32), landmarks_clean=clean["landmarks"].astype(np.float32),
                       scale=clean["scale"].astype(np.float32))
             return {k: torch.as_tensor(np.ascontiguousarray(v)) for k, v in T.prepare(s_, tr.k, tr.ref, tr.zs).items()}

@@ -177,12 +177,15 @@ class Generator:
         indep = rng.standard_normal((n, comps.shape[1]), dtype=np.float32) * nm["sigma"] * mult[:, None]
         return self.noise_mean(params) + (coef @ comps + indep).reshape(n, N_LANDMARKS, 3)
 
-    def observe(self, params: dict, rng: np.random.Generator, clean: dict | None = None) -> np.ndarray:
-        """Simulated landmark-model output (N, 478, 3) for the given parameters."""
+    def observe(self, params: dict, rng: np.random.Generator, clean: dict | None = None,
+                noise: np.ndarray | None = None) -> np.ndarray:
+        """Simulated landmark-model output (N, 478, 3) for the given parameters; ``noise`` (N, 478, 3),
+        face-frame cm, replaces the noise model's draw (e.g. residuals measured on renders)."""
         clean = clean or self.clean(params)
-        if self.noise is None:
+        if noise is None and self.noise is None:
             return clean["landmarks"]
-        noise = self.sample_noise(params, rng)
+        if noise is None:
+            noise = self.sample_noise(params, rng)
         out = clean["landmarks"] + self.from_face_frame(noise, clean["scale"], clean["angle"])
         out[..., 2] -= out[:, :N_MESH, 2].mean(1, keepdims=True)
         return out
