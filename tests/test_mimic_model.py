@@ -2,6 +2,7 @@
 
 * a few seeded training steps on tiny analytic data reduce the loss;
 * the exported ONNX matches the torch network within 1e-4;
+* a run from a stages 1-2 checkpoint (``--pretrained``) exports the same model as the run that wrote it;
 * the committed model's sha256 is recorded and checked when it is opened;
 * the estimator gives 52 channels, tongueOut NaN, the rest in [0, 1]; refine_track keeps the shape;
 * the committed model clearly beats the MediaPipe baseline (MAE over all and over active entries) on
@@ -77,6 +78,17 @@ def test_training_steps_reduce_loss(generator):
         opt.step()
     last = float(tr.loss(bt, 1.0, hint_p=0.0)[0].detach())
     assert last < 0.8 * first, (first, last)
+
+
+def test_pretrained_checkpoint_round_trip(generator, tmp_path):
+    from training import train_mimic as T
+    ckpt = tmp_path / "stages12.pt"
+    for out in ("a", "b"):          # a: trains stages 1-2 and writes the checkpoint; b: loads it
+        T.main(["--tiny", "--seed", "5", "--out", str(tmp_path / out), "--pretrained", str(ckpt)])
+        assert ckpt.exists()
+    a, b = (json.loads((tmp_path / o / "mimic_expression.json").read_text()) for o in ("a", "b"))
+    assert a["sha256"] == b["sha256"]
+    assert a["hint_sigma"] == b["hint_sigma"]
 
 
 def test_onnx_matches_torch(tmp_path, config):

@@ -460,10 +460,16 @@ def parse(argv=None):
                     help="extra L1 weight of expression entries whose truth is > 0.1 (sparse targets)")
     ap.add_argument("--finetune-steps", type=int, default=120, help="steps per fine-tuning epoch")
     ap.add_argument("--render-batch", type=int, default=192, help="renders per fine-tuning batch (rest analytic)")
+    ap.add_argument("--finetune-lr", type=float, default=None, help="peak learning rate of fine-tuning (default lr / 10)")
+    ap.add_argument("--render-fraction", type=float, default=1.0,
+                    help="fine-tune on this share of the non-dev train renders (lowest indices first; learning curves)")
     ap.add_argument("--w-id", type=float, default=0.3)
     ap.add_argument("--w-lm", type=float, default=0.5)
     ap.add_argument("--width-global", type=int, default=256)
     ap.add_argument("--width-region", type=int, default=160)
+    ap.add_argument("--pretrained", default=None,
+                    help="checkpoint of stages 1-2 (analytic pre-training + identity hint): loaded when it exists "
+                         "(those stages are skipped), written after them otherwise; for fine-tuning experiments")
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--workers", type=int, default=1, help="data worker processes (0: generate in the main process)")
     a = ap.parse_args(argv)
@@ -488,23 +494,36 @@ def main(argv=None) -> dict:
     tr.net.set_input_stats(vb["x"])
     steps = max(1, a.epoch_samples // a.batch)
     n_chunks = (a.epochs + a.hint_epochs + a.finetune_epochs) * a.epoch_samples // a.chunk + 8
-    stream = chunk_stream(a.seed, n_chunks, a.chunk, a.k, workers=a.workers)
-    # 1. pre-training
-    tr.run_epochs(stream, a.epochs, steps, a.lr, 0, label="pretrain")
-    m_pre = evaluate(tr, vb)
-    print("analytic val after pre-training:", json.dumps(m_pre), flush=True)
-    # 2. personalisation: hint noise from the track-median identity error
-    tr.hint_sigma = tr.track_identity_error(32 if a.tiny else 400, 40, seed=a.seed + 7)
-    print("track-median identity RMS error per mode:", np.round(tr.hint_sigma, 3).tolist(), flush=True)
-    tr.hint_p = 0.5
-    if a.hint_epochs:
-        tr.run_epochs(stream, a.hint_epochs, steps, a.lr * 0.5, a.epochs, label="hint")
-    groups = np.arange(len(vb["x"])) // 1    # analytic val frames are all different people: per-frame hint check
-    m_hint = evaluate(tr, vb)
-    print("analytic val after hint epochs:", json.dumps(m_hint), flush=True)
+    ckpt = Path(a.pretrained) if a.pretrained else None
+    if ckpt is not None and ckpt.exists():
+        saved = torch.load(ckpt, weights_only=False)
+        tr.net.load_state_dict(saved["state"])
+        tr.hint_sigma, tr.log = np.asarray(saved["hint_sigma"], np.float32), list(saved["log"])
+        tr.hint_p = 0.5
+        if "rng" in saved:                  # the run goes on exactly as the one that wrote the checkpoint
+            tr.rng.bit_generator.state = saved["rng"]
+            torch.set_rng_state(saved["torch_rng"])
+        used = (a.epochs + a.hint_epochs) * steps * a.batch // a.chunk     # the chunks stages 1-2 drew
+        stream = chunk_stream(a.seed, n_chunks - used, a.chunk, a.k, start=used, workers=a.workers)
+        print(f"stages 1-2 loaded from {ckpt}", flush=True)
+    else:
+        stream = chunk_stream(a.seed, n_chunks, a.chunk, a.k, workers=a.workers)
+        # 1. pre-training
+        tr.run_epochs(stream, a.epochs, steps, a.lr, 0, label="pretrain")
+        print("analytic val after pre-training:", json.dumps(evaluate(tr, vb)), flush=True)
+        # 2. personalisation: hint noise from the track-median identity error
+        tr.hint_sigma = tr.track_identity_error(32 if a.tiny else 400, 40, seed=a.seed + 7)
+        print("track-median identity RMS error per mode:", np.round(tr.hint_sigma, 3).tolist(), flush=True)
+        tr.hint_p = 0.5
+        if a.hint_epochs:
+            tr.run_epochs(stream, a.hint_epochs, steps, a.lr * 0.5, a.epochs, label="hint")
+        if ckpt is not None:
+            ckpt.parent.mkdir(parents=True, exist_ok=True)
+            torch.save({"state": tr.net.state_dict(), "hint_sigma": tr.hint_sigma, "log": tr.log,
+                        "rng": tr.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}, ckpt)
+    print("analytic val after hint epochs:", json.dumps(evaluate(tr, vb)), flush=True)
     track_metrics = evaluate_tracks(tr, gen, 64 if a.tiny else 200, 40, a.seed + 11)
     print("synthetic tracks (per-frame vs personalised):", json.dumps(track_metrics), flush=True)
-    del groups
     # 3. fine-tuning on renders
     meta: dict = {"analytic_samples": (a.epochs + a.hint_epochs) * steps * a.batch}
     ft = {}
@@ -657,7 +676,13 @@ def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
     dev = (np.asarray(d["index"]) % 5) == 4
     rs = render_samples(gen, d)
     rb = prepare(rs, tr.k, tr.ref, tr.zs)
-    train = {k: torch.as_tensor(v[~dev]) for k, v in rb.items()}
+    use = ~dev
+    if a.render_fraction < 1.0:                   # the first share of the fit renders, by index
+        fit_rows = np.nonzero(~dev)[0]
+        fit_rows = fit_rows[np.argsort(np.asarray(d["index"])[fit_rows], kind="stable")]
+        use = np.zeros_like(dev)
+        use[fit_rows[: max(1, int(round(a.render_fraction * len(fit_rows))))]] = True
+    train = {k: torch.as_tensor(v[use]) for k, v in rb.items()}
     devb = {k: v[dev] for k, v in rb.items()}
     before = evaluate(tr, devb)
     state = {k: v.clone() for k, v in tr.net.state_dict().items()}
@@ -669,7 +694,8 @@ def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
         return {k: v[idx] for k, v in train.items()}
 
     ft_steps = a.finetune_steps
-    tr.run_epochs(stream, a.finetune_epochs, ft_steps, a.lr * 0.1, a.epochs + a.hint_epochs, extra=extra,
+    lr = a.finetune_lr if a.finetune_lr is not None else a.lr * 0.1
+    tr.run_epochs(stream, a.finetune_epochs, ft_steps, lr, a.epochs + a.hint_epochs, extra=extra,
                   label="finetune")
     after = evaluate(tr, devb)
     print("render dev before/after fine-tuning:", json.dumps(before), json.dumps(after), flush=True)
@@ -678,7 +704,7 @@ def finetune(tr: Trainer, gen, stream, a, steps: int) -> dict:
         tr.net.load_state_dict(state)
         print("fine-tuning did not improve the dev renders: kept the pre-trained weights", flush=True)
     res = {"render_train": int(n_tr), "render_dev": int(dev.sum()), "finetune_kept": bool(keep),
-           "render_indices": index_ranges(np.asarray(d["index"])),
+           "render_indices": index_ranges(np.asarray(d["index"])[use | dev]),
            "analytic_samples": a.finetune_epochs * ft_steps * (a.batch - a.render_batch)}
     res.update({"dev_" + k: v for k, v in (after if keep else before).items()})
     res.update({"dev_pretrained_" + k: v for k, v in before.items()})
