@@ -2,7 +2,7 @@
 
     python training/render_ict.py --split train --count 300 --size 256
     python training/render_ict.py --split val            # 8 sequences x 40 frames (held out)
-    python training/render_ict.py --split seqdev         # 6 more sequences, drawn like val: for tuning
+    python training/render_ict.py --split seqdev         # 20 more sequences, drawn like val: for tuning
     python training/render_ict.py --split neutral --count 24
     python training/render_ict.py --split grey --count 8  # untextured grey neutral faces
 
@@ -43,7 +43,7 @@ CACHE = ROOT / ".cache" / "ict_renders"
 SPLITS = {"train": 1, "val": 2, "neutral": 3, "grey": 4, "seqdev": 5}
 SEQUENCE_SPLITS = ("val", "seqdev")     # sequences of VAL_FRAMES frames, tracked as videos
 VAL_SEQUENCES, VAL_FRAMES = 8, 40
-SEQDEV_SEQUENCES = 6
+SEQDEV_SEQUENCES = 20
 LASH_PARTS = ("Eyelashes left", "Eyelashes right")
 HIDDEN_PARTS = ("Lacrimal fluid left", "Lacrimal fluid right", "Eye blend left", "Eye blend right",
                 "Eye occlusion left", "Eye occlusion right") + LASH_PARTS
@@ -712,7 +712,7 @@ def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--split", choices=sorted(SPLITS), default="train")
     ap.add_argument("--start", type=int, default=0)
-    ap.add_argument("--count", type=int, default=None, help="samples (default: train 300, val 320, seqdev 240, neutral 24, grey 8)")
+    ap.add_argument("--count", type=int, default=None, help="samples (default: train 300, val 320, seqdev 800, neutral 24, grey 8)")
     ap.add_argument("--size", type=int, default=256)
     ap.add_argument("--samples", type=int, default=16, help="Cycles samples per pixel")
     ap.add_argument("--threads", type=int, default=2)
