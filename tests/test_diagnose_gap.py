@@ -58,3 +58,36 @@ def test_eye_frame_normalises_position_size_and_roll(roll):
     pts = lm[:, [33, 133], :2]
     f = eye_frame(pts, lm, 33, 133)           # (1, 4): x of both points, then y of both
     assert np.allclose(f[0], [-0.5, 0.5, 0.0, 0.0], atol=1e-9)
+
+
+def test_recalibration_undoes_a_halved_output():
+    """A network that reports half of every expression: the per-channel gain found on ``fit``
+    brings the dev error down; the scores are in ARKit channels like the benchmark."""
+    from training.diagnose_gap import recalibration
+    from training.ict_model import EXPRESSIONS
+    rng = np.random.default_rng(0)
+    n = 400
+    truth = np.where(rng.random((n, len(EXPRESSIONS))) < 0.2, rng.uniform(0.3, 1.0, (n, len(EXPRESSIONS))), 0.0)
+    first = 0.5 * truth
+    base = np.zeros((n, 52))
+    fit = np.arange(n) % 5 != 4
+    out = recalibration(first.astype(np.float32), base, truth.astype(np.float32), fit)
+    net, cal = out["network"], out["per-channel gain + dead zone"]
+    assert cal[1] < 0.2 * net[1] and cal[0] < net[0]
+
+
+def test_correction_from_features_that_carry_the_error():
+    """Features that encode what the network missed let the ridge correction remove most of its
+    error; features of pure noise leave it about where it was."""
+    from training.diagnose_gap import correction_scores
+    from training.ict_model import EXPRESSIONS
+    rng = np.random.default_rng(1)
+    n, k = 600, len(EXPRESSIONS)
+    truth = np.where(rng.random((n, k)) < 0.2, rng.uniform(0.3, 1.0, (n, k)), 0.0).astype(np.float32)
+    first = (truth * rng.uniform(0.2, 0.8, (n, 1))).astype(np.float32)   # shrunk by a per-frame factor
+    fit = np.arange(n) % 5 != 4
+    informative = np.c_[truth - first, rng.standard_normal((n, 8))]
+    noise = rng.standard_normal((n, 40))
+    good = correction_scores(informative, first, truth, fit)
+    bad = correction_scores(noise, first, truth, fit)
+    assert good[1] < 0.3 * bad[1]

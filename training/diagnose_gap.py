@@ -30,6 +30,21 @@ ARKit's channels like the benchmark (ICT _L/_R splits averaged, tongueOut ignore
 8. **The landmark model's own features**: kernel ridge (linear kernel; fit on ``fit``, scored on
    ``dev``) from the landmark network's penultimate feature map (128 x 2 x 2, of which the 478
    landmarks are a linear read-out) and from an earlier one (128 x 4 x 4), on the tracker's crop.
+9. **Which part of the reading hurts**: the network on the dev renders' analytic landmarks carrying
+   parts of the renders' own error: the noise model's mean alone; the mean + another dev render's
+   unexplained residual (same distribution, unrelated to this face); the mean + this render's own
+   unexplained residual with its sign flipped. The real reading is the mean + its own residual.
+10. **Reading gain**: per render and face region, the projection of the unexplained residual on the
+   expression's own displacement (as the noise model reads it), i.e. how much more or less of the
+   expression the landmark model reports than the noise model expects (0 = as expected, -1 = none
+   of it); its spread next to the same projection of another render's residual (the spread noise
+   alone gives), and the out-of-fold R^2 with which ridge models of the render parameters
+   (appearance, pose, identity, expression) predict it.
+11. **Recalibration / stacking**: per-channel gain and dead zone on the network's output, and a
+   model on the network's + the baseline's outputs (fitted on ``fit``, scored on ``dev``).
+12. **A pretrained expression network's features**: the FER classifier's (``models/fer_emotion.onnx``,
+   trained on real faces) last feature map (128 x 4 x 4) and a pooled earlier one (64) on fer's
+   crop of the landmark box; ridge models of the network's error from them + its output.
 """
 from __future__ import annotations
 
@@ -306,6 +321,101 @@ def residual_predictability(gen, d: dict, folds: int = 5) -> dict:
     return out
 
 
+def reading_anatomy(gen, est, d: dict, fit: np.ndarray, seed: int = 0) -> dict:
+    """9.: dev scores of the network on analytic landmarks carrying parts of the renders' own error."""
+    from training.synth_landmarks import render_params, residuals
+    dev = {k: (v[~fit] if np.ndim(v) and len(v) == len(fit) else v) for k, v in d.items()}
+    params = render_params(dev)
+    truth = np.asarray(dev["expression"], np.float32)
+    res, clean = residuals(gen, dev)
+    mean = gen.noise_mean(params)
+    rng = np.random.default_rng(seed)
+    other = rng.permutation(len(truth))
+    while (other == np.arange(len(truth))).any():       # never a render's own residual
+        other = rng.permutation(len(truth))
+    parts = {"noise model's mean only": mean,
+             "mean + another render's unexplained residual": mean + (res - mean)[other],
+             "mean - its own unexplained residual (sign flipped)": 2 * mean - res,
+             "mean + its own unexplained residual (= the real reading)": res}
+    out = {}
+    for name, noise in parts.items():
+        lm = gen.observe(params, rng, clean, noise=noise).astype(np.float32)
+        out[name] = scores(est.predict(lm)["expression"], truth)
+    return out
+
+
+def reading_gain(gen, d: dict, regions: dict, folds: int = 5) -> dict:
+    """10.: per region, the spread of the per-render reading gain and how well render parameters predict it."""
+    from training.synth_landmarks import render_params, residuals
+    params = render_params(d)
+    res, clean = residuals(gen, d)
+    mean = gen.noise_mean(params)
+    p0 = dict(params, expression=np.zeros_like(np.asarray(params["expression"])))
+    c0 = gen.clean(p0)
+    disp = gen.to_face_frame(clean["landmarks"] - c0["landmarks"], clean["scale"], clean["angle"])
+    disp = disp + mean - gen.noise_mean(p0)                       # the expression as the noise model reads it
+    u = res - mean
+    n = len(u)
+    app = np.concatenate([np.asarray(d[k], np.float64).reshape(n, -1) for k in sorted(d) if k.startswith("app_")], 1)
+    rot = np.asarray(d["rotation"], np.float64)
+    x_all = np.c_[app, rot, rot ** 2, np.asarray(d["identity"], np.float64)[:, :20], np.asarray(d["expression"])]
+    fold = np.arange(n) % folds
+    other = (np.arange(n) + n // 2) % n
+    out = {}
+    for name in ("eye_right", "eye_left", "brows", "mouth", "cheeks"):
+        ids = regions[name]
+        dr, ur = disp[:, ids].reshape(n, -1), u[:, ids].reshape(n, -1)
+        nn2 = (dr * dr).sum(1)
+        moving = nn2 > np.percentile(nn2, 30)                         # renders where this region moves
+        g = (ur * dr).sum(1) / np.maximum(nn2, 1e-12)
+        g_other = (ur[other] * dr).sum(1) / np.maximum(nn2, 1e-12)      # null: another render's residual
+        x = x_all[moving]
+        x = np.c_[np.ones(len(x)), (x - x.mean(0)) / (x.std(0) + 1e-9)]
+        y, fo = g[moving], fold[moving]
+        pred = np.empty_like(y)
+        for k in range(folds):
+            tr = fo != k
+            pred[~tr] = x[~tr] @ np.linalg.solve(x[tr].T @ x[tr] + 30.0 * np.eye(x.shape[1]), x[tr].T @ y[tr])
+        out[name] = {"renders": int(moving.sum()), "mean": float(y.mean()), "sd": float(y.std()),
+                     "p10": float(np.percentile(y, 10)), "p90": float(np.percentile(y, 90)),
+                     "null_mean": float(g_other[moving].mean()), "null_sd": float(g_other[moving].std()),
+                     "r2_from_parameters": float(1.0 - ((y - pred) ** 2).mean() / y.var())}
+    return out
+
+
+def recalibration(first: np.ndarray, base_arkit: np.ndarray, truth: np.ndarray, fit: np.ndarray) -> dict:
+    """11.: the network's ARKit output with a per-channel gain and dead zone (least active+all MAE on
+    ``fit``), and a ridge model of the network's + the baseline's outputs, on ``dev``."""
+    p = ict_to_arkit(np.clip(np.nan_to_num(first), 0, 1))[:, SCORED]
+    b = np.nan_to_num(base_arkit)[:, SCORED]
+    t = ict_to_arkit(truth)[:, SCORED]
+
+    def sc(q, rows):
+        e = np.abs(q[rows] - t[rows])
+        return float(e.mean()), float(e[t[rows] > 0.1].mean())
+
+    def cal(q, gain, dead):
+        return np.clip((q - dead) * gain, 0, 1)
+
+    grid = [(g, z) for g in (0.8, 1.0, 1.25, 1.5, 2.0) for z in (0.0, 0.05, 0.1, 0.2)]
+    pc = np.empty_like(p)
+    for c in range(p.shape[1]):
+        best = min(grid, key=lambda gz: sum(_col_scores(cal(p[fit, c], *gz), t[fit, c])))
+        pc[:, c] = cal(p[:, c], *best)
+    x = np.c_[np.ones(len(p)), p, b]
+    lam = 1.0 * np.eye(x.shape[1])
+    lam[0, 0] = 0.0
+    w = np.linalg.solve(x[fit].T @ x[fit] + lam, x[fit].T @ t[fit])
+    return {"network": sc(p, ~fit), "per-channel gain + dead zone": sc(pc, ~fit),
+            "ridge on network + baseline outputs": sc(np.clip(x @ w, 0, 1), ~fit)}
+
+
+def _col_scores(q: np.ndarray, t: np.ndarray) -> tuple[float, float]:
+    e = np.abs(q - t)
+    act = t > 0.1
+    return float(e.mean()), float(e[act].mean()) if act.any() else 0.0
+
+
 FEATURE_MAPS = {"penultimate (128x2x2)": ("model_5/model_4/model_3/p_re_lu_194/add", (1, 128, 2, 2)),
                 "earlier (128x4x4)": ("model_5/model_4/model_3/add_80/add", (1, 128, 4, 4))}
 
@@ -334,6 +444,53 @@ def landmark_features(images: list, lm: np.ndarray) -> dict[str, np.ndarray]:
         for k, r in zip(FEATURE_MAPS, res[n_out - len(FEATURE_MAPS):]):
             out[k].append(r.ravel())
     return {k: np.stack(v) for k, v in out.items()}
+
+
+FER_MAPS = ("add_4", "add_3")            # fer_emotion.onnx: 128 x 4 x 4 before the last conv; 64 x 8 x 8
+
+
+def fer_features(images: list, lm: np.ndarray) -> dict[str, np.ndarray]:
+    """12.: the FER network's inner feature maps on fer's own crop of each render's landmark box."""
+    import onnx
+    import onnxruntime as ort
+    from onnx import TensorProto, helper
+    from mimic.addon import runtime
+    from mimic.addon.expression import INPUT_SIZE, crop_face_like_fer
+    model = onnx.load(str(runtime.model_path("fer_emotion")))
+    for name in FER_MAPS:
+        model.graph.output.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, None))
+    sess = ort.InferenceSession(model.SerializeToString(), providers=["CPUExecutionProvider"])
+    last, earlier = [], []
+    for im, p in zip(images, lm):
+        (x0, y0), (x1, y1) = p[:, :2].min(0), p[:, :2].max(0)
+        crop = crop_face_like_fer(im, (int(x0), int(y0), int(x1 - x0), int(y1 - y0)))
+        x = (cv2.resize(crop, (INPUT_SIZE, INPUT_SIZE)).astype(np.float32) / 255.0 - 0.5) * 2.0
+        a, b = sess.run(list(FER_MAPS), {"image": x[None, :, :, None]})
+        last.append(a.ravel())
+        earlier.append(b.reshape(b.shape[0], b.shape[1], -1).mean(-1).ravel() if b.ndim == 4 else b.ravel())
+    return {"last map (128x4x4)": np.stack(last), "earlier map, pooled (64)": np.stack(earlier)}
+
+
+def correction_scores(feats: np.ndarray, first: np.ndarray, truth: np.ndarray, fit: np.ndarray) -> tuple[float, float]:
+    """Dev scores of the network's ARKit output corrected by a ridge model of its error from
+    ``feats`` + the output itself (ridge weight chosen on a held-out fifth of ``fit``)."""
+    p = ict_to_arkit(np.clip(np.nan_to_num(first), 0, 1))[:, SCORED]
+    t = ict_to_arkit(truth)[:, SCORED]
+    x = (feats - feats[fit].mean(0)) / (feats[fit].std(0) + 1e-6)
+    x = np.c_[np.ones(len(x)), x, p]
+    rows = np.nonzero(fit)[0]
+    inner = rows[np.arange(len(rows)) % 5 != 0]
+    check = rows[np.arange(len(rows)) % 5 == 0]
+
+    def solve(r, lam):
+        return np.linalg.solve(x[r].T @ x[r] + lam * np.eye(x.shape[1]), x[r].T @ (t - p)[r])
+
+    def sc(q, r):
+        e = np.abs(np.clip(q[r], 0, 1) - t[r])
+        return float(e.mean()), float(e[t[r] > 0.1].mean())
+
+    lam = min((1e2, 1e3, 1e4, 1e5), key=lambda v: sum(sc(p + x @ solve(inner, v), check)))
+    return sc(p + x @ solve(rows, lam), ~fit)
 
 
 def kernel_ridge_scores(x: np.ndarray, truth: np.ndarray, fit: np.ndarray) -> tuple[float, float]:
@@ -429,6 +586,13 @@ def run() -> dict:
     res["residual_explained"] = residual_predictability(gen, d)
     # 7. the renders' own residuals as training noise
     res["finetune_transplant"] = finetune(d, fit, transplant=True)
+    # 9.-11. anatomy of the reading error, reading gain, recalibration
+    res["anatomy"] = reading_anatomy(gen, est, d, fit)
+    res["reading_gain"] = reading_gain(gen, d, regions)
+    base_all = np.stack([base.estimate(FaceObservation(None, p, None)) for p in lm])
+    res["recalibration"] = recalibration(first, base_all, truth, fit)
+    # 12. a pretrained expression network's features
+    res["fer_features"] = {k: correction_scores(v, first, truth, fit) for k, v in fer_features(images, lm).items()}
     res["seconds"] = round(time.perf_counter() - t0, 1)
     return res
 
@@ -484,6 +648,26 @@ def report(res: dict) -> str:
     lines += ["", "The landmark network's own inner features (kernel ridge on the fit renders; dev): "
               + "; ".join(f"{k}: {f(v)}" for k, v in res["landmark_features"].items())
               + f" (the network on the 478 landmarks: {f(dm['renders']['mimic'])})."]
+    lines += ["", "Which part of the landmark model's error hurts (dev renders' parameters, analytic landmarks "
+              "carrying parts of the renders' own error; the network):", "", "| landmarks | mimic network |",
+              "|---|---:|"]
+    lines += [f"| {k} | {f(v)} |" for k, v in res["anatomy"].items()]
+    lines += ["", "Reading gain per region: how much of the expression's own displacement the landmark model "
+              "reports beyond the noise model's expectation (0 = as expected, -1 = none of it), over the renders "
+              "where the region moves; the same projection of another render's residual (null: what noise along "
+              "the expression's direction gives); out-of-fold R^2 of a ridge model of the gain from appearance, "
+              "pose, identity and expression:", "",
+              "| region | renders | mean | sd | p10 / p90 | null mean / sd | R^2 from parameters |",
+              "|---|---:|---:|---:|---:|---:|---:|"]
+    for k, v in res["reading_gain"].items():
+        lines.append(f"| {k} | {v['renders']} | {v['mean']:.2f} | {v['sd']:.2f} | {v['p10']:.2f} / {v['p90']:.2f} | "
+                     f"{v['null_mean']:.2f} / {v['null_sd']:.2f} | {v['r2_from_parameters']:.2f} |")
+    lines += ["", "Recalibrating the output (fitted on the fit renders, dev scores): "
+              + "; ".join(f"{k}: {f(v)}" for k, v in res["recalibration"].items()) + "."]
+    lines += ["", "Correcting the network's output with the FER expression classifier's inner features (trained on "
+              "real faces; ridge on the fit renders, dev): "
+              + "; ".join(f"{k}: {f(v)}" for k, v in res["fer_features"].items())
+              + f" (the network alone: {f(dm['renders']['mimic'])})."]
     lines.append("<!-- /gap -->")
     return "\n".join(lines) + "\n"
 

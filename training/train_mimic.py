@@ -430,7 +430,8 @@ def write_card(cfg: dict, path: Path) -> None:
         "the MediaPipe baseline on the held-out val renders and on real clips.",
         "- **Where it loses:** docs/benchmarks.md, sections accuracy (the issue's gates it misses) and gap "
         "(`python training/diagnose_gap.py`: analytic vs real landmark readings, identity, eye information, an "
-        "image second stage, fine-tuning on renders).",
+        "image second stage, fine-tuning on renders, which part of the landmark error hurts, recalibration, FER "
+        "features) and finetune (`python training/finetune_curve.py`: the learning curve in renders).",
         "- **Limits:** trained on synthetic ICT faces only; real faces outside the ICT identity space, occlusions, "
         "glasses and extreme poses (beyond ±45° yaw, ±25° pitch, ±15° roll) are untested by the training data; "
         "tongueOut is not produced.",
