@@ -48,7 +48,6 @@ ARKit's channels like the benchmark (ICT _L/_R splits averaged, tongueOut ignore
 """
 from __future__ import annotations
 
-import argparse
 import sys
 import time
 from pathlib import Path
@@ -65,7 +64,6 @@ _package.ensure()
 import cv2  # noqa: E402
 
 from mimic.addon import estimators  # noqa: E402
-from mimic.addon.benchmark import write_section  # noqa: E402
 from training.bench_accuracy import SCORED  # noqa: E402
 from training.ict_model import EXPRESSIONS, ict_to_arkit  # noqa: E402
 
@@ -673,17 +671,8 @@ def report(res: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--write", default=str(ROOT / "docs" / "benchmarks.md"))
-    a = ap.parse_args(argv)
-    if not (ROOT / ".cache" / "ict_renders" / "train.npz").exists():
-        print("no train renders: python training/render_ict.py --split train --count 1000; --collect", file=sys.stderr)
-        return 2
-    res = run()
-    section = report(res)
-    print(section)
-    write_section(Path(a.write), section, tag="gap")
-    return 0
+    from training.sections import section_main
+    return section_main(argv, __doc__.split("\n")[0], "gap", lambda: report(run()))
 
 
 if __name__ == "__main__":

@@ -14,7 +14,6 @@ Writes docs/benchmarks.md between ``<!-- finetune -->`` markers.
 """
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -74,20 +73,9 @@ def report(rows: dict) -> str:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--write", default=str(ROOT / "docs" / "benchmarks.md"))
-    a = ap.parse_args(argv)
-    if not (ROOT / ".cache" / "ict_renders" / "train.npz").exists():
-        print("no train renders (see docs/dataset-ict.md)", file=sys.stderr)
-        return 2
-    import _package
-    _package.ensure()
-    from mimic.addon.benchmark import write_section
-    rows = {name: run_variant(name, extra) for name, (_, extra) in VARIANTS.items()}
-    section = report(rows)
-    print(section)
-    write_section(Path(a.write), section, tag="finetune")
-    return 0
+    from training.sections import section_main
+    return section_main(argv, __doc__.split("\n")[0], "finetune",
+                        lambda: report({name: run_variant(name, extra) for name, (_, extra) in VARIANTS.items()}))
 
 
 if __name__ == "__main__":
