@@ -91,3 +91,20 @@ def test_correction_from_features_that_carry_the_error():
     good = correction_scores(informative, first, truth, fit)
     bad = correction_scores(noise, first, truth, fit)
     assert good[1] < 0.3 * bad[1]
+
+
+def test_face_crop_puts_the_eye_centres_in_place():
+    from training.diagnose_gap import FACE_CROP, face_crop
+    lm = _landmarks(centre=(120.0, 130.0), eye_dist=70.0, roll_deg=-15.0)
+    grey = np.zeros((256, 256), np.float32)
+    for a, b in ((33, 133), (263, 362)):
+        c = lm[[a, b], :2].mean(0)
+        cv2.circle(grey, (int(round(c[0])), int(round(c[1]))), 3, 1.0, -1)
+    crop = face_crop(grey, lm)
+    assert crop.shape == (FACE_CROP, FACE_CROP)
+    y = np.arange(FACE_CROP)[:, None]
+    for x0 in (0.3, 0.7):                   # each half holds one dot, centred on its target
+        half = crop * ((np.arange(FACE_CROP)[None] < FACE_CROP / 2) == (x0 < 0.5))
+        cy = (half * y).sum() / half.sum()
+        cx = (half * np.arange(FACE_CROP)[None]).sum() / half.sum()
+        assert abs(cx - x0 * FACE_CROP) <= 1.0 and abs(cy - 0.36 * FACE_CROP) <= 1.0

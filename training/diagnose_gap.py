@@ -18,7 +18,8 @@ ARKit's channels like the benchmark (ICT _L/_R splits averaged, tongueOut ignore
 4. **Image second stage** (the seed thesis's optional eye/mouth stage): a small CNN on two 24x32
    eye crops and a 32x48 mouth crop (grey, similarity-aligned on the eye / mouth corners) plus the
    network's 53 outputs, predicting a correction of them; trained on half and on all of ``fit``
-   (a learning curve), scored on ``dev``.
+   (a learning curve), scored on ``dev``; the same with a deeper CNN on the whole face (64 px,
+   aligned on the eye centres).
 5. **Fine-tuning on renders only**: the network's torch weights (``.cache/train_mimic``; checked
    against the bundled ONNX) fine-tuned on ``fit`` renders alone, scored on ``dev``.
 6. **How predictable the landmark model's error is**: the out-of-fold share of the renders'
@@ -74,6 +75,7 @@ EYE_CHANNELS = ("eyeBlink", "eyeSquint", "eyeWide", "eyeLookUp", "eyeLookDown", 
 EYES = ((33, 133, False, "_R"), (263, 362, True, "_L"))
 MOUTH_CORNERS = (61, 291)
 EYE_CROP, MOUTH_CROP = (24, 32), (32, 48)          # (height, width)
+FACE_CROP = 64                                     # the whole-face variant of the image stage
 
 
 # -- scoring ---------------------------------------------------------------------------------------
@@ -168,8 +170,19 @@ def ridge_eye_scores(feats: np.ndarray, y: np.ndarray, fit: np.ndarray) -> tuple
 
 
 # -- the image second stage ---------------------------------------------------------------------------
-def crop_stage(eyes, mouth, first, truth, fit_rows, dev_rows, epochs: int = 30, seed: int = 0) -> list:
-    """Train the crop CNN on ``fit_rows``; returns [(epoch, dev MAE all, dev MAE active)] every 5 epochs."""
+def face_crop(grey: np.ndarray, lm: np.ndarray) -> np.ndarray:
+    """The whole face, FACE_CROP px square, float grey, the eye centres at fixed points (similarity)."""
+    right, left = lm[[33, 133], :2].mean(0), lm[[263, 362], :2].mean(0)
+    dst = np.array([[FACE_CROP * 0.3, FACE_CROP * 0.36], [FACE_CROP * 0.7, FACE_CROP * 0.36]])
+    return cv2.warpAffine(grey, similarity(np.array([right, left]), dst), (FACE_CROP, FACE_CROP),
+                          flags=cv2.INTER_AREA, borderMode=cv2.BORDER_REPLICATE)
+
+
+def crop_stage(crops: dict, first, truth, fit_rows, dev_rows, epochs: int = 30, seed: int = 0) -> list:
+    """Train a CNN correcting the network's output from image crops on ``fit_rows``; returns
+    [(epoch, dev MAE all, dev MAE active)] every 5 epochs. ``crops``: ``{"eyes": (N, 2, h, w),
+    "mouth": (N, h, w)}`` (one small trunk each, the two eyes sharing theirs) or ``{"face": (N, s, s)}``
+    (a deeper trunk)."""
     import torch
     from torch import nn
     torch.manual_seed(seed)
@@ -181,24 +194,28 @@ def crop_stage(eyes, mouth, first, truth, fit_rows, dev_rows, epochs: int = 30, 
     def standardise(x):
         return (x - x.mean((-2, -1), keepdim=True)) / (x.std((-2, -1), keepdim=True) + 1e-2)
 
-    def trunk():
-        return nn.Sequential(nn.Conv2d(1, 8, 3, padding=1), nn.GELU(), nn.MaxPool2d(2),
-                             nn.Conv2d(8, 16, 3, padding=1), nn.GELU(), nn.MaxPool2d(2),
-                             nn.Conv2d(16, 32, 3, padding=1), nn.GELU(), nn.MaxPool2d(2), nn.Flatten())
+    def trunk(widths):
+        layers, c = [], 1
+        for w in widths:
+            layers += [nn.Conv2d(c, w, 3, padding=1), nn.GELU(), nn.MaxPool2d(2)]
+            c = w
+        return nn.Sequential(*layers, nn.Flatten())
 
     class Stage(nn.Module):
         def __init__(self):
             super().__init__()
-            self.eye, self.mouth = trunk(), trunk()
-            n_in = 2 * 32 * (EYE_CROP[0] // 8) * (EYE_CROP[1] // 8) + 32 * (MOUTH_CROP[0] // 8) * (MOUTH_CROP[1] // 8)
+            widths = (8, 16, 32) if "eyes" in crops else (16, 32, 64, 64)
+            self.trunks = nn.ModuleDict({k: trunk(widths) for k in crops})
+            n_in = sum(self.trunks[k](torch.zeros((1, 1) + v.shape[-2:])).shape[1] * (v.shape[1] if v.ndim == 4 else 1)
+                       for k, v in crops.items())
             self.head = nn.Sequential(nn.Linear(n_in + 53, 256), nn.GELU(), nn.Linear(256, 53))
             nn.init.zeros_(self.head[-1].weight)
             nn.init.zeros_(self.head[-1].bias)
 
-        def forward(self, e, m, s1):
+        def forward(self, xs, s1):
             n = len(s1)
-            fe = self.eye(standardise(e.reshape(n * 2, 1, *e.shape[-2:]))).reshape(n, -1)
-            return s1 + self.head(torch.cat([fe, self.mouth(standardise(m[:, None])), s1], 1))
+            feats = [self.trunks[k](standardise(x.reshape(-1, 1, *x.shape[-2:]))).reshape(n, -1) for k, x in xs.items()]
+            return s1 + self.head(torch.cat(feats + [s1], 1))
 
     def jitter(x):
         dx, dy = rng.integers(-1, 2, 2)
@@ -207,15 +224,16 @@ def crop_stage(eyes, mouth, first, truth, fit_rows, dev_rows, epochs: int = 30, 
 
     net = Stage()
     opt = torch.optim.AdamW(net.parameters(), 1e-3, weight_decay=1e-3)
-    e_f, m_f, s_f, y_f = t(eyes[fit_rows]), t(mouth[fit_rows]), t(first[fit_rows]), t(truth[fit_rows])
-    e_d, m_d, s_d = t(eyes[dev_rows]), t(mouth[dev_rows]), t(first[dev_rows])
+    x_f = {k: t(v[fit_rows]) for k, v in crops.items()}
+    x_d = {k: t(v[dev_rows]) for k, v in crops.items()}
+    s_f, y_f, s_d = t(first[fit_rows]), t(truth[fit_rows]), t(first[dev_rows])
     out = []
     for ep in range(epochs):
         net.train()
         perm = rng.permutation(len(fit_rows))
         for k in range(0, len(perm), 32):
             i = perm[k:k + 32]
-            p = net(jitter(e_f[i]), jitter(m_f[i]), s_f[i] + t(rng.normal(0, 0.02, (len(i), 53))))
+            p = net({n: jitter(v[i]) for n, v in x_f.items()}, s_f[i] + t(rng.normal(0, 0.02, (len(i), 53))))
             w = 1 + 2 * (y_f[i] > 0.1).float()
             loss = ((p - y_f[i]).abs() * w).mean()
             opt.zero_grad()
@@ -224,7 +242,7 @@ def crop_stage(eyes, mouth, first, truth, fit_rows, dev_rows, epochs: int = 30, 
         if ep % 5 == 4:
             net.eval()
             with torch.no_grad():
-                pd = net(e_d, m_d, s_d).numpy()
+                pd = net(x_d, s_d).numpy()
             out.append((ep + 1, *scores(pd, truth[dev_rows])))
     return out
 
@@ -569,13 +587,15 @@ def run() -> dict:
     # 4. the image second stage, learning curve
     greys = [cv2.cvtColor(im, cv2.COLOR_BGR2GRAY).astype(np.float32) / 255.0 for im in images]
     crops = [face_crops(g, p) for g, p in zip(greys, lm)]
-    eyes = np.stack([c[0] for c in crops])
-    mouth = np.stack([c[1] for c in crops])
+    parts = {"eyes": np.stack([c[0] for c in crops]), "mouth": np.stack([c[1] for c in crops])}
+    face = {"face": np.stack([face_crop(g, p) for g, p in zip(greys, lm)])}
     fit_rows, dev_rows = np.nonzero(fit)[0], np.nonzero(~fit)[0]
     res["crop_stage"] = {"first_stage": scores(first[dev_rows], truth[dev_rows])}
+    res["face_stage"] = {}
     for frac in (0.5, 1.0):
         rows_ = fit_rows[: int(len(fit_rows) * frac)]
-        res["crop_stage"][int(len(rows_))] = crop_stage(eyes, mouth, first, truth, rows_, dev_rows)
+        res["crop_stage"][int(len(rows_))] = crop_stage(parts, first, truth, rows_, dev_rows)
+        res["face_stage"][int(len(rows_))] = crop_stage(face, first, truth, rows_, dev_rows)
     print(f"crop stage: {time.perf_counter() - t0:.0f} s", flush=True)
     # 5. fine-tuning on renders only
     res["finetune_renders_only"] = finetune(d, fit)
@@ -616,15 +636,15 @@ def report(res: dict) -> str:
     for side, r in res["eyes"].items():
         lines.append(f"| {side} | {f(r['network'])} | {f(r['ridge_mesh'])} | {f(r['ridge_iris'])} | {f(r['ridge_both'])} |")
     cs = res["crop_stage"]
-    lines += ["", "Image second stage (eye + mouth crops CNN correcting the network's output), dev renders, by "
-              f"training renders; first stage alone {f(cs['first_stage'])}:", "",
-              "| training renders | " + " | ".join(f"epoch {e}" for e, *_ in next(v for k, v in cs.items()
-                                                                                  if k != "first_stage")) + " |",
-              "|---|" + "---:|" * len(next(v for k, v in cs.items() if k != "first_stage"))]
-    for n, curve in cs.items():
-        if n == "first_stage":
-            continue
-        lines.append(f"| {n} | " + " | ".join(f(c[1:]) for c in curve) + " |")
+    curves = [("eyes + mouth", n, c) for n, c in cs.items() if n != "first_stage"]
+    curves += [(f"whole face ({FACE_CROP} px)", n, c) for n, c in res.get("face_stage", {}).items()]
+    lines += ["", "Image second stage (a CNN on image crops correcting the network's output: the two eye crops + the "
+              "mouth crop, or the whole face), dev renders, by training renders; first stage alone "
+              f"{f(cs['first_stage'])}:", "",
+              "| crops | training renders | " + " | ".join(f"epoch {e}" for e, *_ in curves[0][2]) + " |",
+              "|---|---:|" + "---:|" * len(curves[0][2])]
+    for name, n, curve in curves:
+        lines.append(f"| {name} | {n} | " + " | ".join(f(c[1:]) for c in curve) + " |")
     ft = res["finetune_renders_only"]
     lines += [""]
     if isinstance(ft, str):
