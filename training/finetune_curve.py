@@ -5,7 +5,7 @@
 Every run starts from the same stages 1-2 checkpoint (``train_mimic.py --pretrained``: analytic
 pre-training + identity hint, trained once and kept in ``.cache/train_mimic/stages12.pt``) and
 fine-tunes on the rendered train split like ``train_mimic.py`` does, changing one thing: the
-share of the fit renders used (the first 25 %, 50 %, all, by index), or the fine-tuning recipe
+share of the fit renders used (the first 12.5 %, 25 %, 50 %, all, by index), or the fine-tuning recipe
 (twice the steps, twice the renders per batch, a higher learning rate). Scores: the fine-tuning
 dev renders (index % 5 == 4, per frame, what ``train_mimic.py`` selects on) and the 20 rendered
 ``seqdev`` sequences with the track post-processing each run selects. The val sequences are not
@@ -26,6 +26,7 @@ if str(ROOT) not in sys.path:
 CKPT = ROOT / ".cache" / "train_mimic" / "stages12.pt"
 RUNS = ROOT / ".cache" / "train_mimic" / "curve"
 VARIANTS = {                                  # name -> (description, extra train_mimic.py arguments)
+    "renders12": ("first 12.5 % of the fit renders", ["--render-fraction", "0.125"]),
     "renders25": ("first 25 % of the fit renders", ["--render-fraction", "0.25"]),
     "renders50": ("first 50 % of the fit renders", ["--render-fraction", "0.5"]),
     "renders100": ("all fit renders (the committed recipe)", []),
@@ -63,7 +64,7 @@ def report(rows: dict) -> str:
     for name, r in rows.items():
         lines.append(f"| {VARIANTS[name][0]} | {r['renders']} | {r['dev'][0]:.4f} / {r['dev'][1]:.3f} | "
                      f"{r['seqdev'][0]:.4f} / {r['seqdev'][1]:.3f} |")
-    curve = [rows[k] for k in ("renders25", "renders50", "renders100") if k in rows]
+    curve = [rows[k] for k in ("renders12", "renders25", "renders50", "renders100") if k in rows]
     if len(curve) > 1:
         steps = ", ".join(f"{b['renders']}: {b['dev'][1] - a['dev'][1]:+.3f} / {b['seqdev'][1] - a['seqdev'][1]:+.3f}"
                           for a, b in zip(curve, curve[1:]))
