@@ -6,7 +6,9 @@ Every run starts from the same stages 1-2 checkpoint (``train_mimic.py --pretrai
 pre-training + identity hint, trained once and kept in ``.cache/train_mimic/stages12.pt``) and
 fine-tunes on the rendered train split like ``train_mimic.py`` does, changing one thing: the
 share of the fit renders used (the first 12.5 %, 25 %, 50 %, all, by index), or the fine-tuning recipe
-(twice the steps, twice the renders per batch, a higher learning rate). Scores: the fine-tuning
+(twice the steps, twice the renders per batch, a higher learning rate). Every run but the one that
+doubles it uses 192 renders per batch of 512, the recipe before this table chose 384 (now the
+default and the committed model's). Scores: the fine-tuning
 dev renders (index % 5 == 4, per frame, what ``train_mimic.py`` selects on) and the 20 rendered
 ``seqdev`` sequences with the track post-processing each run selects. The val sequences are not
 read. Runs are cached in ``.cache/train_mimic/curve/<name>`` (delete a folder to redo it).
@@ -25,14 +27,15 @@ if str(ROOT) not in sys.path:
 
 CKPT = ROOT / ".cache" / "train_mimic" / "stages12.pt"
 RUNS = ROOT / ".cache" / "train_mimic" / "curve"
+B192 = ["--render-batch", "192"]            # the recipe before 384 became the default
 VARIANTS = {                                  # name -> (description, extra train_mimic.py arguments)
-    "renders12": ("first 12.5 % of the fit renders", ["--render-fraction", "0.125"]),
-    "renders25": ("first 25 % of the fit renders", ["--render-fraction", "0.25"]),
-    "renders50": ("first 50 % of the fit renders", ["--render-fraction", "0.5"]),
-    "renders100": ("all fit renders (the committed recipe)", []),
-    "steps2x": ("all, 12 fine-tuning epochs instead of 6", ["--finetune-epochs", "12"]),
-    "batch2x": ("all, 384 renders per batch of 512 instead of 192", ["--render-batch", "384"]),
-    "lr2.5x": ("all, fine-tuning learning rate 5e-4 instead of 2e-4", ["--finetune-lr", "5e-4"]),
+    "renders12": ("first 12.5 % of the fit renders", ["--render-fraction", "0.125", *B192]),
+    "renders25": ("first 25 % of the fit renders", ["--render-fraction", "0.25", *B192]),
+    "renders50": ("first 50 % of the fit renders", ["--render-fraction", "0.5", *B192]),
+    "renders100": ("all fit renders", B192),
+    "steps2x": ("all, 12 fine-tuning epochs instead of 6", ["--finetune-epochs", "12", *B192]),
+    "batch2x": ("all, 384 renders per batch of 512 instead of 192 (the committed recipe)", ["--render-batch", "384"]),
+    "lr2.5x": ("all, fine-tuning learning rate 5e-4 instead of 2e-4", ["--finetune-lr", "5e-4", *B192]),
 }
 
 

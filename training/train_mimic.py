@@ -13,7 +13,7 @@ Stages (all seeded):
    estimates), sets the noise of the ``identity_hint`` input; training goes on with the hint
    given to half of the samples (true identity + that noise);
 3. **fine-tuning on the rendered train split** (``.cache/ict_renders/train.npz``: the landmark
-   model's real reading of Cycles renders), half renders and half analytic samples per batch; a
+   model's real reading of Cycles renders), 384 renders and 128 analytic samples per batch; a
    fifth of the renders (by index) is held out as the dev set, and the fine-tuned weights are kept
    only if they improve the dev MAE.
 
@@ -460,7 +460,7 @@ def parse(argv=None):
     ap.add_argument("--active-weight", type=float, default=5.0,
                     help="extra L1 weight of expression entries whose truth is > 0.1 (sparse targets)")
     ap.add_argument("--finetune-steps", type=int, default=120, help="steps per fine-tuning epoch")
-    ap.add_argument("--render-batch", type=int, default=192, help="renders per fine-tuning batch (rest analytic)")
+    ap.add_argument("--render-batch", type=int, default=384, help="renders per fine-tuning batch (rest analytic)")
     ap.add_argument("--finetune-lr", type=float, default=None, help="peak learning rate of fine-tuning (default lr / 10)")
     ap.add_argument("--render-fraction", type=float, default=1.0,
                     help="fine-tune on this share of the non-dev train renders (lowest indices first; learning curves)")
