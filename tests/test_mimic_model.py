@@ -89,6 +89,8 @@ def test_pretrained_checkpoint_round_trip(generator, tmp_path):
     a, b = (json.loads((tmp_path / o / "mimic_expression.json").read_text()) for o in ("a", "b"))
     assert a["sha256"] == b["sha256"]
     assert a["hint_sigma"] == b["hint_sigma"]
+    with pytest.raises(SystemExit, match="other settings"):      # stages 1-2 trained otherwise: not reused
+        T.main(["--tiny", "--seed", "6", "--out", str(tmp_path / "c"), "--pretrained", str(ckpt)])
 
 
 def test_onnx_matches_torch(tmp_path, config):

@@ -482,6 +482,11 @@ def parse(argv=None):
     return a
 
 
+# the settings stages 1-2 depend on: a --pretrained checkpoint is only reused when they match
+STAGE12_ARGS = ("seed", "tiny", "k", "epochs", "hint_epochs", "epoch_samples", "chunk", "batch", "lr", "tau",
+                "param_floor", "w_rot", "active_weight", "w_id", "w_lm", "width_global", "width_region")
+
+
 def main(argv=None) -> dict:
     a = parse(argv)
     torch.set_num_threads(a.threads)
@@ -496,8 +501,13 @@ def main(argv=None) -> dict:
     steps = max(1, a.epoch_samples // a.batch)
     n_chunks = (a.epochs + a.hint_epochs + a.finetune_epochs) * a.epoch_samples // a.chunk + 8
     ckpt = Path(a.pretrained) if a.pretrained else None
+    stage12 = {k: getattr(a, k) for k in STAGE12_ARGS}
     if ckpt is not None and ckpt.exists():
         saved = torch.load(ckpt, weights_only=False)
+        differ = {k: (v, stage12[k]) for k, v in saved.get("args", stage12).items() if stage12.get(k) != v}
+        if differ:
+            raise SystemExit(f"{ckpt} was trained with other settings (checkpoint, now): {differ}; "
+                             "delete it or pass another --pretrained path")
         tr.net.load_state_dict(saved["state"])
         tr.hint_sigma, tr.log = np.asarray(saved["hint_sigma"], np.float32), list(saved["log"])
         tr.hint_p = 0.5
@@ -520,7 +530,7 @@ def main(argv=None) -> dict:
             tr.run_epochs(stream, a.hint_epochs, steps, a.lr * 0.5, a.epochs, label="hint")
         if ckpt is not None:
             ckpt.parent.mkdir(parents=True, exist_ok=True)
-            torch.save({"state": tr.net.state_dict(), "hint_sigma": tr.hint_sigma, "log": tr.log,
+            torch.save({"state": tr.net.state_dict(), "hint_sigma": tr.hint_sigma, "log": tr.log, "args": stage12,
                         "rng": tr.rng.bit_generator.state, "torch_rng": torch.get_rng_state()}, ckpt)
     print("analytic val after hint epochs:", json.dumps(evaluate(tr, vb)), flush=True)
     track_metrics = evaluate_tracks(tr, gen, 64 if a.tiny else 200, 40, a.seed + 11)
