@@ -406,27 +406,24 @@ def recalibration(first: np.ndarray, base_arkit: np.ndarray, truth: np.ndarray, 
     b = np.nan_to_num(base_arkit)[:, SCORED]
     t = ict_to_arkit(truth)[:, SCORED]
 
-    def sc(q, rows):
-        e = np.abs(q[rows] - t[rows])
-        return float(e.mean()), float(e[t[rows] > 0.1].mean())
-
     def cal(q, gain, dead):
         return np.clip((q - dead) * gain, 0, 1)
 
     grid = [(g, z) for g in (0.8, 1.0, 1.25, 1.5, 2.0) for z in (0.0, 0.05, 0.1, 0.2)]
     pc = np.empty_like(p)
     for c in range(p.shape[1]):
-        best = min(grid, key=lambda gz: sum(_col_scores(cal(p[fit, c], *gz), t[fit, c])))
+        best = min(grid, key=lambda gz: sum(_maes(cal(p[fit, c], *gz), t[fit, c])))
         pc[:, c] = cal(p[:, c], *best)
     x = np.c_[np.ones(len(p)), p, b]
     lam = 1.0 * np.eye(x.shape[1])
     lam[0, 0] = 0.0
     w = np.linalg.solve(x[fit].T @ x[fit] + lam, x[fit].T @ t[fit])
-    return {"network": sc(p, ~fit), "per-channel gain + dead zone": sc(pc, ~fit),
-            "ridge on network + baseline outputs": sc(np.clip(x @ w, 0, 1), ~fit)}
+    return {"network": _maes(p[~fit], t[~fit]), "per-channel gain + dead zone": _maes(pc[~fit], t[~fit]),
+            "ridge on network + baseline outputs": _maes(np.clip(x @ w, 0, 1)[~fit], t[~fit])}
 
 
-def _col_scores(q: np.ndarray, t: np.ndarray) -> tuple[float, float]:
+def _maes(q: np.ndarray, t: np.ndarray) -> tuple[float, float]:
+    """(MAE all, MAE active (truth > 0.1); 0 without any) of ARKit-space predictions vs truth, any shape."""
     e = np.abs(q - t)
     act = t > 0.1
     return float(e.mean()), float(e[act].mean()) if act.any() else 0.0
@@ -501,12 +498,11 @@ def correction_scores(feats: np.ndarray, first: np.ndarray, truth: np.ndarray, f
     def solve(r, lam):
         return np.linalg.solve(x[r].T @ x[r] + lam * np.eye(x.shape[1]), x[r].T @ (t - p)[r])
 
-    def sc(q, r):
-        e = np.abs(np.clip(q[r], 0, 1) - t[r])
-        return float(e.mean()), float(e[t[r] > 0.1].mean())
+    def corrected(fit_rows, lam, rows_):
+        return np.clip((p + x @ solve(fit_rows, lam))[rows_], 0, 1)
 
-    lam = min((1e2, 1e3, 1e4, 1e5), key=lambda v: sum(sc(p + x @ solve(inner, v), check)))
-    return sc(p + x @ solve(rows, lam), ~fit)
+    lam = min((1e2, 1e3, 1e4, 1e5), key=lambda v: sum(_maes(corrected(inner, v, check), t[check])))
+    return _maes(corrected(rows, lam, ~fit), t[~fit])
 
 
 def kernel_ridge_scores(x: np.ndarray, truth: np.ndarray, fit: np.ndarray) -> tuple[float, float]:
