@@ -128,8 +128,8 @@ def _check_writable(target: Path) -> None:
 
 
 def cmd_track(mimic, args) -> int:
-    from mimic.addon import livelink, tracks as tracks_mod
-    from mimic.addon.pipeline import NoFaceWarning, track_video
+    from mimic.addon.io import livelink, tracks as tracks_mod
+    from mimic.addon.tracking.pipeline import NoFaceWarning, track_video
     from mimic.addon.progress import StderrProgress
 
     out = Path(args.out)
@@ -238,7 +238,7 @@ def cmd_retarget(mimic, args) -> int:
 
 
 def cmd_bench(mimic, args) -> int:
-    from mimic.addon import benchmark
+    from mimic.addon.dev import benchmark
     try:
         from mimic.operators import bench as bake_bench
     except ImportError:        # no bpy: tracking figures only
@@ -257,7 +257,7 @@ def cmd_bench_accuracy(mimic, args) -> int:
 
 
 def cmd_build(mimic, args) -> int:
-    from mimic.addon import packaging
+    from mimic.addon.dev import packaging
     packaging.build(Path(args.out), source=Path(args.source_dir).resolve(), split=not args.no_split,
                     log=lambda m: print(m, file=sys.stderr))
     return 0

@@ -10,10 +10,10 @@ The public API for scripts::
 Nothing in this package imports bpy.
 """
 from .errors import InputError, MimicError, ModelError, NoFaceError, OutputError
-from .pipeline import NoFaceWarning, RunStats, track_video
-from .tracks import Track, Tracks
-from .tracks import load as load_tracks
-from .tracks import save as save_tracks
+from .tracking.pipeline import NoFaceWarning, RunStats, track_video
+from .io.tracks import Track, Tracks
+from .io.tracks import load as load_tracks
+from .io.tracks import save as save_tracks
 
 __all__ = ["track_video", "Tracks", "Track", "load_tracks", "save_tracks", "RunStats", "NoFaceWarning",
            "MimicError", "InputError", "OutputError", "NoFaceError", "ModelError"]

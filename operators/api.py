@@ -13,13 +13,13 @@ import os
 from pathlib import Path
 from typing import Callable, Iterable
 
-from ..addon import livelink
-from ..addon import tracks as tracks_mod
+from ..addon.io import livelink
+from ..addon.io import tracks as tracks_mod
 from ..addon.errors import InputError
-from ..addon.mapping import Mapping, load_preset
-from ..addon.pipeline import track_video
-from ..addon.retarget import RetargetOptions, methods, retarget as core_retarget
-from ..addon.tracks import Tracks
+from ..addon.methods.arkit.mapping import Mapping, load_preset
+from ..addon.tracking.pipeline import track_video
+from ..addon.retarget.core import RetargetOptions, methods, retarget as core_retarget
+from ..addon.io.tracks import Tracks
 
 __all__ = ["track", "load_tracks", "prepare", "retarget", "retarget_many", "methods"]
 
@@ -50,7 +50,7 @@ def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bon
     Raises ``InputError`` when the object is missing or nothing on it can be mapped, so callers can
     fail before tracking a long clip. Returns (object, Character, Mapping).
     """
-    from ..addon.retarget import create_mapping
+    from ..addon.retarget.core import create_mapping
     from .scene_data import describe
 
     obj = _object(target)

@@ -15,9 +15,9 @@ from dataclasses import dataclass, field
 import bpy
 import numpy as np
 
-from ..addon.character import BONE, OBJECT, SHAPE_KEY, Control
-from ..addon.keyreduce import reduce_keys
-from ..addon.retarget import TargetCurves
+from ..addon.retarget.character import BONE, OBJECT, SHAPE_KEY, Control
+from ..addon.retarget.keyreduce import reduce_keys
+from ..addon.retarget.core import TargetCurves
 
 _CHANNEL = re.compile(r"^(\w+)\[(\d+)\]$")
 LINEAR = 1  # enum value of 'LINEAR' in FCurve keyframe interpolation

@@ -15,10 +15,10 @@ from pathlib import Path
 from bpy.props import IntProperty
 from bpy.types import Operator
 
-from ..addon import cliprange
+from ..addon.retarget import cliprange
 from ..addon.errors import InputError
 from ..addon.progress import Progress
-from ..addon.retarget import TargetCurves, retarget as core_retarget
+from ..addon.retarget.core import TargetCurves, retarget as core_retarget
 from . import convert, state
 from .bake import BakeRecord, bake_steps
 from .common import refuse, report_error, report_status, tracks_ready

@@ -10,9 +10,9 @@ import time
 import bpy
 import numpy as np
 
-from ..addon.arkit import ARKIT_52
-from ..addon.character import SHAPE_KEY, Control
-from ..addon.retarget import TargetCurves
+from ..addon.channels import ARKIT_52
+from ..addon.retarget.character import SHAPE_KEY, Control
+from ..addon.retarget.core import TargetCurves
 from .bake import bake
 
 

@@ -1,6 +1,6 @@
 """``mimic.calibrate``: find (Auto) or check (Frame) the actor's neutral frame and show it.
 
-The neutral frame's coefficients are subtracted at bake time (``addon/calibration.py``). Auto
+The neutral frame's coefficients are subtracted at bake time (``addon/retarget/calibration.py``). Auto
 picks the most neutral frame of the whole clip for the active target's track (the same frame the
 bake picks); Frame checks that the chosen frame has a face. Either way the frame number goes to
 ``calibration_frame`` and, when the frame is inside the baked range, the playhead moves there so
@@ -11,7 +11,7 @@ import math
 from bpy.props import BoolProperty
 from bpy.types import Operator
 
-from ..addon import calibration, cliprange
+from ..addon.retarget import calibration, cliprange
 from ..addon.errors import InputError, MimicError
 from . import state
 from .common import refuse, report_error, report_status, tracks_ready

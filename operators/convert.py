@@ -6,9 +6,9 @@ renamed since the rows were made, the key is re-resolved by control name on the 
 """
 from __future__ import annotations
 
-from ..addon.character import Character
-from ..addon.mapping import Mapping, MappingRow, parse_key, resolve
-from ..addon.retarget import RetargetOptions
+from ..addon.retarget.character import Character
+from ..addon.methods.arkit.mapping import Mapping, MappingRow, parse_key, resolve
+from ..addon.retarget.core import RetargetOptions
 from .properties import REGIONS
 
 

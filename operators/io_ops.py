@@ -2,7 +2,7 @@
 
 An imported take becomes the scene's current tracks (one face, no landmarks: the CSV has none),
 exactly as if it had been tracked; an export writes one track of the current tracks in the
-layout Live Link Face itself writes (``addon/livelink.py``).
+layout Live Link Face itself writes (``addon/io/livelink.py``).
 """
 from pathlib import Path
 
@@ -10,7 +10,7 @@ from bpy.props import FloatProperty, IntProperty, StringProperty
 from bpy.types import Operator
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
-from ..addon import livelink
+from ..addon.io import livelink
 from ..addon.errors import MimicError
 from . import api, state
 from .common import NeedsTracks, chosen_file, report_error, report_status

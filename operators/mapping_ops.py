@@ -1,6 +1,6 @@
 """The active target's mapping table: auto-match by name, presets, adding and removing rows.
 
-``mimic.automap`` fills the rows from ``addon.naming.auto_match`` (exact and documented name
+``mimic.automap`` fills the rows from ``addon.methods.arkit.naming.auto_match`` (exact and documented name
 rules only, never a guess) and reports what matched and what did not; presets are the JSON
 documents of ``addon.mapping`` (object names left out, so a preset fits any character with the
 same control names).
@@ -12,8 +12,8 @@ from bpy.types import Operator
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..addon.errors import InputError, MimicError
-from ..addon.mapping import Mapping
-from ..addon.naming import auto_match
+from ..addon.methods.arkit.mapping import Mapping
+from ..addon.methods.arkit.naming import auto_match
 from . import convert
 from .common import NeedsTarget, chosen_file, refuse, report_error, report_status, target_ready
 from .properties import active_target

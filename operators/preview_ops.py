@@ -1,7 +1,7 @@
 """``mimic.preview_frame``: the source frame under the playhead with its tracked landmarks.
 
 The scene frame is mapped to a clip frame the way the bake places keys (range start, frame
-offset, scene fps), the frame is read and drawn by the bpy-free ``addon/preview.py``, and the
+offset, scene fps), the frame is read and drawn by the bpy-free ``addon/io/preview.py``, and the
 result goes into the image datablock "Mimic Preview", shown in every visible Image Editor.
 """
 from __future__ import annotations
@@ -9,7 +9,8 @@ from __future__ import annotations
 import bpy
 from bpy.types import Operator
 
-from ..addon import cliprange, preview
+from ..addon.retarget import cliprange
+from ..addon.io import preview
 from ..addon.errors import InputError, MimicError
 from . import state
 from .common import NeedsTracks, report_error

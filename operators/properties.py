@@ -15,10 +15,10 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
-from ..addon import estimators
-from ..addon.filters import FILTERS
-from ..addon.naming import DEFAULT_SOURCES
-from ..addon.retarget import methods
+from ..addon.tracking import estimators
+from ..addon.retarget.filters import FILTERS
+from ..addon.methods.arkit.naming import DEFAULT_SOURCES
+from ..addon.retarget.core import methods
 
 _FILTER_LABELS = {
     "oneeuro": ("One Euro", "Adaptive low-pass filter: smooths jitter, keeps fast motion (default)"),

@@ -8,7 +8,7 @@ from __future__ import annotations
 import bpy
 import numpy as np
 
-from ..addon.character import BONE, OBJECT, PROPERTY, SHAPE_KEY, Character, Control
+from ..addon.retarget.character import BONE, OBJECT, PROPERTY, SHAPE_KEY, Character, Control
 from ..addon.errors import InputError
 
 HEAD_BONE_NAMES = ("head", "Head", "HEAD", "DEF-head", "ORG-head", "head.x", "Head_M", "mixamorig:Head", "J_Bip_C_Head")

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import bpy
 
-from ..addon import tracks as tracks_mod
+from ..addon.io import tracks as tracks_mod
 from ..addon.errors import InputError
-from ..addon.tracks import Track, Tracks
+from ..addon.io.tracks import Track, Tracks
 
 _CACHE: dict[str, Tracks] = {}
 
@@ -89,7 +89,7 @@ def current_tracks(scene) -> Tracks:
         raise InputError(f"the tracks of '{Path(t.source).name}' are no longer available "
                          f"({path or 'never saved'}): track the clip again")
     if path.lower().endswith(".csv"):
-        from ..addon import livelink
+        from ..addon.io import livelink
         found = livelink.read_tracks(path)
     else:
         found = tracks_mod.load(path)

@@ -16,10 +16,10 @@ from pathlib import Path
 import bpy
 from bpy.types import Operator
 
-from ..addon import tracks as tracks_mod
+from ..addon.io import tracks as tracks_mod
 from ..addon.errors import InputError, MimicError, OutputError
 from ..addon.progress import Cancelled, Progress
-from ..addon.video import IMAGE_EXTENSIONS
+from ..addon.io.video import IMAGE_EXTENSIONS
 from . import api, state
 from .common import refuse, report_error, report_status
 from .progress_ui import ProgressDisplay

@@ -10,8 +10,9 @@ import cv2
 import numpy as np
 import pytest
 
-from mimic.addon import livelink, load_tracks
-from mimic.addon.video import write_video
+from mimic.addon.io import livelink
+from mimic.addon import load_tracks
+from mimic.addon.io.video import write_video
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -41,9 +41,9 @@ import _package  # noqa: E402
 
 _package.ensure()
 
-from mimic.addon import estimators  # noqa: E402
-from mimic.addon.arkit import ARKIT_52, INDEX  # noqa: E402
-from mimic.addon.benchmark import write_section  # noqa: E402
+from mimic.addon.tracking import estimators  # noqa: E402
+from mimic.addon.channels import ARKIT_52, INDEX  # noqa: E402
+from mimic.addon.dev.benchmark import write_section  # noqa: E402
 from training import ict_params as P  # noqa: E402
 from training.ict_model import ict_to_arkit  # noqa: E402
 
@@ -84,7 +84,7 @@ def read_val(d: dict, name: str) -> tuple[np.ndarray, np.ndarray]:
             c = est.arkit(out["expression"])
             rots[rows] = out["rotation"]
         else:
-            from mimic.addon.estimators import FaceObservation
+            from mimic.addon.tracking.estimators import FaceObservation
             c = np.stack([est.estimate(FaceObservation(None, lm, None)) for lm in lms])
             r = d["obs_rotation"][rows].astype(np.float64)
             rots[rows] = P.euler_to_rotation(r[:, 0], r[:, 1], r[:, 2])
@@ -138,8 +138,8 @@ def jitter(c: np.ndarray, frames: np.ndarray, channels: np.ndarray) -> float:
 
 
 def real_clips(media: Path) -> dict:
-    from mimic.addon.estimators import FaceObservation
-    from mimic.addon.pipeline import track_video
+    from mimic.addon.tracking.estimators import FaceObservation
+    from mimic.addon.tracking.pipeline import track_video
     out = {}
     ests = {n: estimators.create(n) for n in ESTIMATORS}
     both = np.ones(len(ARKIT_52), bool)

@@ -64,7 +64,7 @@ _package.ensure()
 
 import cv2  # noqa: E402
 
-from mimic.addon import estimators  # noqa: E402
+from mimic.addon.tracking import estimators  # noqa: E402
 from training.bench_accuracy import SCORED  # noqa: E402
 from training.ict_model import EXPRESSIONS, ict_to_arkit  # noqa: E402
 
@@ -439,8 +439,8 @@ def landmark_features(images: list, lm: np.ndarray) -> dict[str, np.ndarray]:
     import onnxruntime as ort
     from onnx import TensorProto, helper
     from mimic.addon import runtime
-    from mimic.addon.landmarker import INPUT_SIZE
-    from mimic.addon.roi import from_landmarks
+    from mimic.addon.tracking.landmarker import INPUT_SIZE
+    from mimic.addon.tracking.roi import from_landmarks
     model = onnx.load(str(runtime.model_path("face_landmarks_detector")))
     for name, shape in FEATURE_MAPS.values():
         model.graph.output.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, list(shape)))
@@ -468,7 +468,7 @@ def fer_features(images: list, lm: np.ndarray) -> dict[str, np.ndarray]:
     import onnxruntime as ort
     from onnx import TensorProto, helper
     from mimic.addon import runtime
-    from mimic.addon.expression import INPUT_SIZE, crop_face_like_fer
+    from mimic.addon.tracking.expression import INPUT_SIZE, crop_face_like_fer
     model = onnx.load(str(runtime.model_path("fer_emotion")))
     for name in FER_MAPS:
         model.graph.output.append(helper.make_tensor_value_info(name, TensorProto.FLOAT, None))
@@ -527,7 +527,7 @@ def run() -> dict:
     from training.synth_landmarks import Generator, render_params
     import onnxruntime as ort
     from mimic.addon import runtime
-    from mimic.addon.estimators import FaceObservation
+    from mimic.addon.tracking.estimators import FaceObservation
 
     d = load_split("train")
     found = d["obs_found"].astype(bool)

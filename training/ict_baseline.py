@@ -22,7 +22,7 @@ import _package  # noqa: E402
 
 _package.ensure()
 
-from mimic.addon.arkit import ARKIT_52  # noqa: E402
+from mimic.addon.channels import ARKIT_52  # noqa: E402
 from training.correspondence import CACHE  # noqa: E402
 from training.ict_model import ict_to_arkit  # noqa: E402
 

@@ -53,7 +53,7 @@ def arkit_name(ict: str) -> str:
 
 def ict_to_arkit(expression: np.ndarray) -> np.ndarray:
     """(..., 53) ICT weights -> (..., 52) in ARKIT_52 order (merged pairs averaged; tongueOut NaN)."""
-    from mimic.addon.arkit import ARKIT_52, INDEX  # noqa: PLC0415 (needs the package on sys.path)
+    from mimic.addon.channels import ARKIT_52, INDEX  # noqa: PLC0415 (needs the package on sys.path)
     e = np.asarray(expression, np.float32)
     out = np.zeros(e.shape[:-1] + (len(ARKIT_52),), np.float32)
     count = np.zeros(len(ARKIT_52), np.float32)

@@ -2,7 +2,7 @@
 
 Everything here is numpy only and deterministic given a ``numpy.random.Generator``.
 
-Conventions (the same as ``addon/pose.py``):
+Conventions (the same as ``addon/tracking/pose.py``):
 
 - head frame = the ICT model frame: centimetres, +x the subject's left, +y up, +z out of the face;
 - camera space: x right, y up, camera at the origin looking along -z;

@@ -1,6 +1,6 @@
 """The Mimic expression network: 478 observed landmarks -> ICT expression, head rotation, identity.
 
-Input (``normalise`` in ``addon/estimators/mimic.py``, shared by training and the estimator): the
+Input (``normalise`` in ``addon/tracking/estimators/mimic.py``, shared by training and the estimator): the
 landmark model's 478 points (image px, its z scaled like x) *frontalised*: a 3-D similarity
 (Umeyama) maps the ICT neutral face at ``RIGID`` (54 landmarks that no ICT expression moves by
 more than 2 mm) onto the observed rigid landmarks, ``p = s R_fit ref + t``, and is undone for all

@@ -559,14 +559,14 @@ class Observer:
     def __init__(self):
         import _package  # noqa: PLC0415
         _package.ensure()
-        from mimic.addon import estimators  # noqa: PLC0415
-        from mimic.addon.tracker import FaceTracker  # noqa: PLC0415
+        from mimic.addon.tracking import estimators  # noqa: PLC0415
+        from mimic.addon.tracking.tracker import FaceTracker  # noqa: PLC0415
         self._make = lambda: FaceTracker(estimators.create("mediapipe"))
 
     @staticmethod
     def _pick(tracks, n: int, gt_boxes: list[np.ndarray]) -> list[dict]:
         """Per frame, the track row whose landmark box overlaps the ground-truth face box most."""
-        from mimic.addon.detection import box_iou  # noqa: PLC0415
+        from mimic.addon.tracking.detection import box_iou  # noqa: PLC0415
         out: list[dict] = [{} for _ in range(n)]
         best = np.full(n, 0.05)
         for t in tracks:
@@ -589,7 +589,7 @@ class Observer:
 
 
 def empty_observation() -> dict:
-    from mimic.addon.arkit import ARKIT_52  # noqa: PLC0415
+    from mimic.addon.channels import ARKIT_52  # noqa: PLC0415
     nan = np.nan
     return {"obs_landmarks": np.full((478, 3), nan, np.float32), "obs_presence": np.float32(0.0),
             "obs_detected": False, "obs_rotation": np.full(3, nan, np.float32),

@@ -24,7 +24,7 @@ def section_main(argv, description: str, tag: str, build: Callable[[], str]) -> 
         sys.path.insert(0, str(ROOT))
     import _package
     _package.ensure()
-    from mimic.addon.benchmark import write_section
+    from mimic.addon.dev.benchmark import write_section
     section = build()
     print(section)
     write_section(Path(a.write), section, tag=tag)

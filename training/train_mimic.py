@@ -52,7 +52,7 @@ import _package  # noqa: E402
 
 _package.ensure()
 
-from mimic.addon.estimators.mimic import ict_to_arkit_matrix, normalise  # noqa: E402
+from mimic.addon.tracking.estimators.mimic import ict_to_arkit_matrix, normalise  # noqa: E402
 from training import ict_params as P  # noqa: E402
 from training import mimic_model as M  # noqa: E402
 from training.ict_model import EXPRESSIONS  # noqa: E402
@@ -393,7 +393,7 @@ def write_card(cfg: dict, path: Path) -> None:
         "",
         "- **What:** the project's own model: 478 face landmarks (the landmark model's output) → 53 ICT-FaceKit "
         f"expression weights, head rotation and the first {cfg['k_identity']} ICT identity weights. Used by the "
-        "estimator `mimic` (`addon/estimators/mimic.py`), which maps the 53 ICT channels to ARKit's 52 "
+        "estimator `mimic` (`addon/tracking/estimators/mimic.py`), which maps the 53 ICT channels to ARKit's 52 "
         "(browInnerUp / cheekPuff = mean of ICT's _L/_R; tongueOut not produced). Per-track post-processing, "
         f"chosen by the training script on {cfg.get('postprocess_selected_on', 'analytic sequences')} "
         "(`select_postprocess`; the lowest MAE all + active): personalisation "
@@ -633,7 +633,7 @@ def select_postprocess(onnx_path: Path, cfg: dict, gen, seed: int) -> dict:
     the rendered ``seqdev`` sequences when they exist, else analytic ones drawn like val; the lowest
     MAE (all + active entries) wins. Returns the figures of every option and what was used."""
     import onnxruntime as ort
-    from mimic.addon.estimators.mimic import smooth
+    from mimic.addon.tracking.estimators.mimic import smooth
     sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
     norm = cfg["normalisation"]
     ref, zs, k = np.asarray(norm["reference"]), norm["z_scale"], cfg["k_identity"]

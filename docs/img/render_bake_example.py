@@ -19,8 +19,8 @@ sys.path.insert(0, str(ROOT))
 import _package  # noqa: E402
 
 mimic = _package.ensure()
-from mimic.addon.arkit import ARKIT_52, INDEX  # noqa: E402
-from mimic.addon.tracks import Track, Tracks  # noqa: E402
+from mimic.addon.channels import ARKIT_52, INDEX  # noqa: E402
+from mimic.addon.io.tracks import Track, Tracks  # noqa: E402
 
 OUT = ROOT / "docs" / "img" / "bake_ict_head.png"
 SIZE = 256

@@ -1,0 +1,1 @@
+"""Development-only tools (speed benchmark, extension build); excluded from the extension zip."""

@@ -1,0 +1,305 @@
+"""Retargeting: tracked faces → per-frame values of a character's controls, at scene frames.
+
+One path serves every method::
+
+    Source (one track's channels over the whole clip)
+      → temporal filter of the channels the method reads (``Method.inputs``, shared)
+      → ``Method.solve``: the character's expression controls at the clip's frame times
+      → head / eye rotation onto the rig (``rotation.py``, shared after any method)
+      → resampling to scene frames (``resample.py``) and the report.
+
+A method is a class registered by name (``@register``). It is *built once per character* with
+its per-character state (``Method.build``: the ``arkit`` method's mapping table, a learned
+method's trained model and cache folder) and declares its options once (``Method.options``, a
+tuple of ``Option``): the CLI flags (``cli.py``), the sidebar's properties and panel rows
+(``operators/properties.py``, ``panels/sidebar.py``) and the API's keywords are all made from
+that declaration, as Rigify's rig types do with ``add_parameters`` / ``parameters_ui``. The
+methods themselves live in ``addon/methods/<name>/``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+
+from . import filters, rotation
+from ..channels import ARKIT_52
+from ..errors import InputError, NoFaceError
+from ..io.tracks import Track, Tracks
+from .character import Character, Control
+from .resample import to_scene_frames
+from .rotation import POSE_SOURCES
+
+OPTION_KINDS = ("float", "int", "bool", "enum", "str", "path")
+
+
+@dataclass(frozen=True)
+class Option:
+    """One setting of a method, declared once.
+
+    ``name`` is the API keyword and the sidebar property (``--name-with-dashes`` on the command
+    line). ``kind``: one of ``OPTION_KINDS``; ``choices`` for "enum": ``(value, label, description)``.
+    """
+    name: str
+    kind: str
+    default: Any
+    help: str
+    label: str = ""
+    choices: tuple = ()
+    minimum: float | None = None
+    maximum: float | None = None
+    ui: bool = True          # shown in the sidebar (False: CLI / API only, e.g. a cache folder)
+
+    def __post_init__(self):
+        if self.kind not in OPTION_KINDS:
+            raise ValueError(f"option {self.name}: kind {self.kind!r} not in {OPTION_KINDS}")
+
+    @property
+    def flag(self) -> str:
+        return "--" + self.name.replace("_", "-")
+
+    @property
+    def title(self) -> str:
+        return self.label or self.name.replace("_", " ").title()
+
+    def parse(self, value):
+        """``value`` checked and converted (strings from the command line too); InputError if invalid."""
+        if value is None:
+            return self.default
+        try:
+            if self.kind == "float":
+                v = float(value)
+            elif self.kind == "int":
+                v = int(value)
+            elif self.kind == "bool":
+                v = value if isinstance(value, bool) else str(value).lower() in ("1", "true", "yes", "on")
+            else:
+                v = str(value)
+        except (TypeError, ValueError):
+            raise InputError(f"{self.flag} expects a {self.kind}, got {value!r}") from None
+        if self.kind == "enum" and v not in [c[0] for c in self.choices]:
+            raise InputError(f"{self.flag} must be one of {', '.join(c[0] for c in self.choices)}, got {v!r}")
+        if self.kind in ("float", "int"):
+            if (self.minimum is not None and v < self.minimum) or (self.maximum is not None and v > self.maximum):
+                raise InputError(f"{self.flag} must lie in [{self.minimum}, {self.maximum}], got {v}")
+        return v
+
+
+@dataclass
+class RetargetOptions:
+    """Settings of the shared path, plus the chosen method's own (``method_options``, by Option name)."""
+    method: str = "arkit"
+    filter: str = "oneeuro"                # filters.FILTERS
+    filter_params: dict = field(default_factory=dict)
+    frame_offset: float = 0.0              # scene frames added to every key
+    start_frame: int = 1                   # scene frame of the clip's first frame (before the offset)
+    method_options: dict = field(default_factory=dict)
+    # the arkit method's settings, kept here for scripts written before methods had options of their own
+    calibrate: str | int = "none"
+    expressiveness: dict = field(default_factory=dict)
+
+    def settings(self, method: type["Method"]) -> dict:
+        given = dict(self.method_options)
+        legacy = {"calibrate": self.calibrate, "expressiveness": self.expressiveness}
+        for name, value in legacy.items():
+            if any(o.name == name for o in method.options) and name not in given:
+                given[name] = value
+        return method.settings(given)
+
+
+@dataclass
+class TargetCurves:
+    """What to key on one character: values[i, j] for controls[j] at scene frame frames[i] (NaN: no key)."""
+    character: str
+    frames: np.ndarray
+    controls: list[Control]
+    values: np.ndarray
+    report: dict
+
+
+@dataclass
+class Source:
+    """One track's per-frame channels over the whole clip (NaN where the face is absent)."""
+    tracks: Tracks
+    track: Track
+    channels: dict[str, np.ndarray]     # ARKIT_52 coefficients + POSE_SOURCES (radians)
+    present: np.ndarray                 # (frames,) bool
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.tracks.times
+
+    @property
+    def frame_count(self) -> int:
+        return len(self.present)
+
+    def coefficients(self) -> np.ndarray:
+        return np.stack([self.channels[n] for n in ARKIT_52], axis=1)
+
+    def landmarks(self) -> np.ndarray:
+        """(frames, 478, 3) image-space landmarks of the track (NaN where absent)."""
+        out = np.full((self.frame_count, *self.track.landmarks.shape[1:]), np.nan, np.float32)
+        out[self.track.frames] = self.track.landmarks
+        return out
+
+
+def source_values(tracks: Tracks, track: Track) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Per-frame source channels of one track over the whole clip (NaN where the face is absent)."""
+    dense = tracks.dense(track)
+    values = {name: dense["coefficients"][:, i].astype(np.float64) for i, name in enumerate(ARKIT_52)}
+    rot, gaze = dense["rotation"].astype(np.float64), dense["gaze"].astype(np.float64)
+    values.update(headYaw=rot[:, 0], headPitch=rot[:, 1], headRoll=rot[:, 2],
+                  rightEyeYaw=gaze[:, 0, 0], rightEyePitch=gaze[:, 0, 1],
+                  leftEyeYaw=gaze[:, 1, 0], leftEyePitch=gaze[:, 1, 1])
+    return values, dense["present"]
+
+
+@dataclass
+class Solution:
+    """A method's result at the clip's frame times.
+
+    ``rotation``: per rotation control (a head / eye bone's or head object's ``rotation_euler[i]``)
+    its column, when the method brings its own (the arkit mapping's pose rows); None: the shared
+    default rows (``rotation.default_rows``) are used."""
+    controls: list[Control]
+    values: np.ndarray                  # (frames, len(controls))
+    report: dict = field(default_factory=dict)
+    rotation: dict | None = None
+
+
+class Method:
+    """A retargeting method built for one character. Subclasses set ``name``, ``label``,
+    ``description``, ``options`` and implement ``build`` (classmethod) and ``solve``."""
+    name = "base"
+    label = "Base"
+    description = ""
+    options: tuple[Option, ...] = ()
+
+    def __init__(self, character: Character, settings: dict):
+        self.character = character
+        self.settings_ = settings
+
+    @classmethod
+    def settings(cls, given: dict | None = None) -> dict:
+        """Every option's value: ``given`` checked against the declaration, defaults for the rest."""
+        given = dict(given or {})
+        known = {o.name for o in cls.options}
+        unknown = sorted(set(given) - known)
+        if unknown:
+            raise InputError(f"method '{cls.name}' has no option(s) {', '.join(unknown)} "
+                             f"(options: {', '.join(sorted(known)) or 'none'})")
+        return {o.name: o.parse(given.get(o.name)) for o in cls.options}
+
+    @classmethod
+    def build(cls, character: Character, settings: dict | None = None, **state) -> "Method":
+        """The method with its per-character state; raises InputError when it cannot drive ``character``."""
+        return cls(character, cls.settings(settings))
+
+    def inputs(self) -> list[str]:
+        """Source channels the method reads; the shared path filters them (and the pose) before ``solve``."""
+        return []
+
+    def preprocess(self, channels: dict[str, np.ndarray], present: np.ndarray) -> tuple[dict, dict]:
+        """Before the filter: the channels changed (e.g. a neutral frame subtracted) and report entries."""
+        return channels, {}
+
+    def solve(self, source: Source) -> Solution:
+        raise NotImplementedError
+
+
+_REGISTRY: dict[str, type[Method]] = {}
+
+
+def register(cls: type[Method]) -> type[Method]:
+    """Class decorator: make a method available by its ``name``."""
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def _load() -> None:
+    from .. import methods as methods_pkg
+    methods_pkg.load_all()
+
+
+def methods() -> list[str]:
+    _load()
+    return sorted(_REGISTRY, key=lambda n: (n != "arkit", n))
+
+
+def method_class(name: str) -> type[Method]:
+    _load()
+    if name not in _REGISTRY:
+        raise InputError(f"unknown retargeting method '{name}' (available: {', '.join(methods())})")
+    return _REGISTRY[name]
+
+
+def all_options() -> list[tuple[str, Option]]:
+    """Every registered method's options as (method name, Option), in registry order."""
+    return [(m, o) for m in methods() for o in _REGISTRY[m].options]
+
+
+def build(character: Character, options: RetargetOptions | None = None, **state) -> Method:
+    """The chosen method built for ``character`` (``state``: e.g. ``mapping=``, ``cache_dir=``)."""
+    options = options or RetargetOptions()
+    cls = method_class(options.method)
+    return cls.build(character, options.settings(cls), **state)
+
+
+def solve_track(method: Method, tracks: Tracks, track: Track, options: RetargetOptions) -> Solution:
+    """The shared path up to the clip-time values: filter → method → head / eye rotation."""
+    channels, present = source_values(tracks, track)
+    channels, pre_report = method.preprocess(channels, present)
+    read = [n for n in dict.fromkeys([*method.inputs(), *POSE_SOURCES]) if n in channels]
+    if read and options.filter != "none":
+        stacked = np.stack([channels[n] for n in read], axis=1)
+        smoothed = filters.smooth(stacked, tracks.times, read, method=options.filter, **options.filter_params)
+        channels = dict(channels, **{n: smoothed[:, i] for i, n in enumerate(read)})
+    elif options.filter_params:
+        filters.smooth(np.zeros((0, 0)), np.zeros(0), [], method=options.filter, **options.filter_params)
+    source = Source(tracks, track, channels, present)
+    sol = method.solve(source)
+    columns = sol.rotation if sol.rotation is not None else rotation.default_columns(method.character, channels)
+    rot_controls, rot_values = rotation.compose(method.character, columns, source.frame_count)
+    controls = list(sol.controls) + rot_controls
+    values = np.column_stack([sol.values, *rot_values]) if rot_values else sol.values
+    return Solution(controls, values.reshape(source.frame_count, len(controls)), {**pre_report, **sol.report},
+                    columns)
+
+
+def retarget(tracks: Tracks, character: Character | Method, *, track_id: int | None = None,
+             options: RetargetOptions | None = None, scene_fps: float | None = None, **state) -> TargetCurves:
+    """Values to key on a character from one track (``track_id``, default the main track).
+
+    ``character``: a ``Character`` (the method is built here, with ``state`` such as ``mapping=``)
+    or a ``Method`` already built for it (a trained model is then not rebuilt per clip)."""
+    options = options or RetargetOptions()
+    method = character if isinstance(character, Method) else None
+    if method is not None and method.name != options.method:
+        raise InputError(f"method '{method.name}' was built, but the options ask for '{options.method}'")
+    method_class(options.method)                               # an unknown name fails first
+    if not tracks.tracks:
+        raise NoFaceError(f"no face found in the whole clip ({tracks.source})")
+    track = tracks.track(track_id) if track_id is not None else tracks.main_track()
+    if method is None:
+        method = build(character, options, **state)
+    sol = solve_track(method, tracks, track, options)
+    fps = scene_fps or tracks.fps
+    frames, scene_values = to_scene_frames(tracks.times, sol.values, fps, options.frame_offset, options.start_frame)
+    keyed = [c.key for j, c in enumerate(sol.controls) if np.isfinite(scene_values[:, j]).any()]
+    present = np.zeros(tracks.frame_count, bool)
+    present[track.frames] = True
+    report = {
+        "target": method.character.name, "method": options.method, "track": track.id,
+        "channels_keyed": keyed,
+        "frames_keyed": int(np.isfinite(scene_values).any(axis=1).sum()) if len(sol.controls) else 0,
+        "frames_without_face": np.flatnonzero(~present).tolist(),
+        **sol.report,
+    }
+    return TargetCurves(method.character.name, frames, sol.controls, scene_values.astype(np.float32), report)
+
+
+def create_mapping(character: Character, mapping=None):
+    """The arkit method's mapping for ``character`` (kept for scripts; see ``methods/arkit``)."""
+    from ..methods.arkit.method import create_mapping as arkit_mapping
+    return arkit_mapping(character, mapping)

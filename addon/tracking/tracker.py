@@ -1,0 +1,288 @@
+"""Multi-face tracking as in the seed thesis: each frame's face box comes from the previous frame's landmarks.
+
+The detector runs only when needed: when there is no face, after a shot cut, when a tracked face
+is lost (presence drops or its box leaves the frame) and every ``redetect_interval`` frames to
+pick up faces entering the shot (those scheduled runs can be computed ahead, off the main thread). Track ids are stable: a face
+lost for a few frames and found again at the same place keeps its id; a shot cut ends every
+track. Per-frame results go into compact growable numpy buffers (memory flat in clip length).
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import pose as pose_mod
+from . import roi as roi_mod
+from ..channels import ARKIT_52
+from .detection import FULL_RANGE, SHORT_RANGE, Detection, FaceDetector, box_iou, weighted_nms
+from .estimators import Estimator, FaceObservation
+from .landmarker import FaceLandmarker
+from ..io.tracks import N_LANDMARKS, Track
+
+
+@dataclass
+class TrackerOptions:
+    presence_threshold: float = 0.5
+    redetect_interval: int = 15      # frames between detector runs while faces are tracked
+    max_faces: int = 8
+    min_face_px: float = 24.0        # ignore faces smaller than this (landmark box side)
+    max_gap: int = 15                # frames a lost face may be missing and keep its id
+    revive_iou: float = 0.3
+    duplicate_iou: float = 0.5
+    full_range: bool = True          # also run the full-range detector (small / distant faces)
+    min_inside: float = 0.6          # fraction of a face box that must stay inside the frame
+
+
+class _Buffer:
+    """Column store that grows by doubling; rows are appended one frame at a time."""
+
+    SHAPES = {"frames": ((), np.int32), "box": ((4,), np.float32), "presence": ((), np.float32),
+              "detected": ((), bool), "landmarks": ((N_LANDMARKS, 3), np.float32),
+              "rotation": ((3,), np.float32), "translation": ((3,), np.float32),
+              "gaze": ((2, 2), np.float32), "coefficients": ((len(ARKIT_52),), np.float32)}
+
+    def __init__(self, capacity: int = 64):
+        self.n = 0
+        self.cols = {k: np.empty((capacity, *s), d) for k, (s, d) in self.SHAPES.items()}
+
+    def append(self, **row) -> None:
+        """Add a row; columns not given are NaN until ``set`` fills them."""
+        if self.n == len(self.cols["frames"]):
+            self.cols = {k: np.concatenate([v, np.empty_like(v)]) for k, v in self.cols.items()}
+        for k, col in self.cols.items():
+            if k in row:
+                col[self.n] = row[k]
+            elif col.dtype.kind == "f":
+                col[self.n] = np.nan
+        self.n += 1
+
+    def set(self, row: int, **values) -> None:
+        for k, v in values.items():
+            self.cols[k][row] = v
+
+    def freeze(self, track_id: int) -> Track:
+        return Track(track_id, **{k: v[:self.n].copy() for k, v in self.cols.items()})
+
+
+@dataclass
+class _Live:
+    id: int
+    buffer: _Buffer
+    landmarks: np.ndarray          # last landmarks (image px)
+    last_frame: int
+    shot: int
+    adjust: tuple[float, float] = (0.0, 1.0)   # (angle offset, size ratio) of the crop that last worked
+
+
+@dataclass
+class TrackerStats:
+    detector_frames: int = 0
+    seconds: dict = field(default_factory=lambda: {"detect": 0.0, "landmarks": 0.0, "estimate": 0.0,
+                                                   "pose": 0.0})
+
+
+class FaceTracker:
+    """Feed frames in order with ``update``; collect finished tracks with ``finish``."""
+
+    MAX_PENDING = 8   # faces awaiting pose/coefficients before the main thread waits for the worker
+
+    def __init__(self, estimator: Estimator, options: TrackerOptions | None = None):
+        self.opt = options or TrackerOptions()
+        self.estimator = estimator
+        self.landmarker = FaceLandmarker()
+        self.detectors = [FaceDetector(SHORT_RANGE)]
+        if self.opt.full_range:
+            self.detectors.append(FaceDetector(FULL_RANGE))
+        self.active: list[_Live] = []
+        self.dormant: list[_Live] = []
+        self.finished: list[Track] = []
+        self.next_id = 0
+        self.shot = 0
+        self.stats = TrackerStats()
+        # head pose and coefficients need nothing from later frames: a worker thread computes them
+        # while the main thread runs the next frame's landmarks (bounded queue, results kept in order)
+        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mimic-estimate")
+        self._pending: deque = deque()
+
+    # -- helpers -------------------------------------------------------------------------------
+    def _end(self, live: _Live) -> None:
+        self._collect(block=True)
+        if live.buffer.n:
+            self.finished.append(live.buffer.freeze(live.id))
+
+    def detect(self, image: np.ndarray) -> list[Detection]:
+        """Faces found by every detector, merged (thread-safe: the pipeline calls it ahead of time)."""
+        found: list[Detection] = []
+        for det in self.detectors:
+            found.extend(det(image))
+        if len(found) > 1 and len(self.detectors) > 1:
+            boxes = np.array([d.box for d in found])
+            kps = np.array([d.keypoints for d in found])
+            scores = np.array([d.score for d in found])
+            found = weighted_nms(boxes, kps, scores, 0.3)
+        return found
+
+    def scheduled(self, index: int, cut: bool) -> bool:
+        """Whether frame ``index`` gets a detector run whatever the tracking state (periodic, or a cut)."""
+        return cut or index % self.opt.redetect_interval == 0
+
+    def _detect(self, image: np.ndarray, ready: list[Detection] | None) -> list[Detection]:
+        self.stats.detector_frames += 1
+        if ready is not None:
+            return ready
+        t0 = time.perf_counter()
+        found = self.detect(image)
+        self.stats.seconds["detect"] += time.perf_counter() - t0
+        return found
+
+    def _landmarks(self, image, roi):
+        t0 = time.perf_counter()
+        res = self.landmarker(image, roi)
+        self.stats.seconds["landmarks"] += time.perf_counter() - t0
+        return res
+
+    def _fit(self, image: np.ndarray, roi: roi_mod.Roi, search: bool = True, first: roi_mod.Roi | None = None):
+        """Landmarks in ``roi`` (or, if the face is not confirmed there, in the first nearby crop that works).
+
+        ``first`` is tried before ``roi`` (the crop adjustment that worked on the previous frame).
+        Returns (LandmarkResult, Roi) or None when no crop confirms a usable face.
+        """
+        h, w = image.shape[:2]
+        candidates = [roi] + (roi_mod.variants(roi) if search else [])
+        if first is not None and first != roi:
+            candidates.insert(0, first)
+        for candidate in candidates:
+            res = self._landmarks(image, candidate)
+            if res.presence >= self.opt.presence_threshold and self._usable(res.landmarks, w, h):
+                return res, candidate
+        return None
+
+    def _usable(self, landmarks: np.ndarray, width: int, height: int) -> bool:
+        box = roi_mod.landmark_box(landmarks)
+        side = max(box[2] - box[0], box[3] - box[1])
+        return side >= self.opt.min_face_px and roi_mod.inside_fraction(box, width, height) >= self.opt.min_inside
+
+    # -- main step -------------------------------------------------------------------------------
+    def update(self, index: int, image: np.ndarray, cut: bool = False,
+               detections: list[Detection] | None = None) -> None:
+        """Process frame ``index``. ``cut``: it starts a new shot. ``detections``: the detector's result
+        for this frame if it was computed ahead of time (see ``scheduled``)."""
+        h, w = image.shape[:2]
+        opt = self.opt
+        if cut:
+            for live in self.active + self.dormant:
+                self._end(live)
+            self.active, self.dormant = [], []
+            self.shot += 1
+        # expire dormant tracks
+        keep = []
+        for live in self.dormant:
+            if index - live.last_frame > opt.max_gap:
+                self._end(live)
+            else:
+                keep.append(live)
+        self.dormant = keep
+
+        # 1. propagate tracked faces from their previous landmarks
+        # (track, landmarks, presence, from the detector, crop, landmark box)
+        observed: list[tuple[_Live, np.ndarray, float, bool, roi_mod.Roi, np.ndarray]] = []
+        lost = False
+        for live in self.active:
+            base = roi_mod.from_landmarks(live.landmarks)
+            fit = self._fit(image, base, first=roi_mod.adjusted(base, *live.adjust))
+            if fit is not None:
+                live.adjust = (fit[1].angle - base.angle, fit[1].side / base.side)
+                lms = fit[0].landmarks
+                observed.append((live, lms, fit[0].presence, False, fit[1], roi_mod.landmark_box(lms)))
+            else:
+                lost = True
+                self.dormant.append(live)
+        self.active = [o[0] for o in observed]
+
+        # 2. detect when needed
+        if lost or not self.active or self.scheduled(index, cut):
+            boxes = [o[5] for o in observed]
+            for det in self._detect(image, detections):
+                if len(observed) >= opt.max_faces:
+                    break
+                cx, cy = (det.box[0] + det.box[2]) / 2, (det.box[1] + det.box[3]) / 2
+                if any(b[0] <= cx <= b[2] and b[1] <= cy <= b[3] for b in boxes):
+                    continue  # already tracked
+                fit = self._fit(image, roi_mod.from_detection(det.box, det.keypoints))
+                if fit is None:
+                    continue
+                # a second pass from the first landmarks gives the crop tracked frames will see
+                second = self._fit(image, roi_mod.from_landmarks(fit[0].landmarks), search=False)
+                res, roi = second if second is not None else fit
+                box = roi_mod.landmark_box(res.landmarks)
+                if any(box_iou(box, b) > opt.duplicate_iou for b in boxes):
+                    continue
+                live = self._revive(box) or _Live(self._new_id(), _Buffer(), res.landmarks, index, self.shot)
+                self.active.append(live)
+                observed.append((live, res.landmarks, res.presence, True, roi, box))
+                boxes.append(box)
+
+        # 3. drop duplicates (two tracks converged on one face): keep the older id
+        observed.sort(key=lambda o: o[0].id)
+        kept: list = []
+        for o in observed:
+            if any(box_iou(o[5], k[5]) > opt.duplicate_iou for k in kept):
+                self._end(o[0])
+                continue
+            kept.append(o)
+        self.active = [o[0] for o in kept]
+
+        # 4. per-face results: the row now, head pose and coefficients from the worker thread
+        for live, lms, presence, detected, roi, box in kept:
+            live.buffer.append(frames=index, box=box, presence=presence, detected=detected,
+                               landmarks=lms)
+            job = self._worker.submit(self._analyse, FaceObservation(image, lms, roi), w, h)
+            self._pending.append((live.buffer, live.buffer.n - 1, job))
+            live.landmarks = lms
+            live.last_frame = index
+        self._collect(block=len(self._pending) > self.MAX_PENDING)
+
+    def _analyse(self, face: FaceObservation, w: int, h: int):
+        """Head pose and coefficients of one face (runs in the worker thread; no tracker state touched)."""
+        t0 = time.perf_counter()
+        hp = pose_mod.head_pose(face.landmarks, w, h)
+        t1 = time.perf_counter()
+        coeffs = self.estimator.estimate(face)
+        return hp, coeffs, t1 - t0, time.perf_counter() - t1
+
+    def _collect(self, block: bool = False) -> None:
+        """Write finished worker results into their rows, oldest first (all of them when ``block``)."""
+        while self._pending and (block or self._pending[0][2].done()):
+            buffer, row, job = self._pending.popleft()
+            hp, coeffs, t_pose, t_est = job.result()
+            buffer.set(row, rotation=hp.rotation, translation=hp.translation, gaze=hp.gaze, coefficients=coeffs)
+            self.stats.seconds["pose"] += t_pose
+            self.stats.seconds["estimate"] += t_est
+
+    def _new_id(self) -> int:
+        self.next_id += 1
+        return self.next_id - 1
+
+    def _revive(self, box: np.ndarray) -> _Live | None:
+        best, best_iou = None, self.opt.revive_iou
+        for live in self.dormant:
+            iou = box_iou(box, roi_mod.landmark_box(live.landmarks))
+            if live.shot == self.shot and iou > best_iou:
+                best, best_iou = live, iou
+        if best is not None:
+            self.dormant.remove(best)
+        return best
+
+    def finish(self) -> list[Track]:
+        for live in self.active + self.dormant:
+            self._end(live)
+        self.active, self.dormant = [], []
+        self._worker.shutdown(wait=True)
+        tracks = sorted(self.finished, key=lambda t: t.id)
+        for t in tracks:
+            t.coefficients = self.estimator.refine_track(t.coefficients, t.landmarks)
+        return tracks
