@@ -46,7 +46,40 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(2)
 
 
+def add_method_options(parser: argparse.ArgumentParser, core) -> None:
+    """One flag per option the retargeting methods declare (``Method.options``), in a group per method."""
+    seen: dict[str, object] = {}
+    for name in core.methods():
+        cls = core.method_class(name)
+        group = None
+        for opt in cls.options:
+            if opt.name in seen:
+                continue
+            seen[opt.name] = opt
+            group = group or parser.add_argument_group(f"options of --method {name}")
+            kw = {"choices": [c[0] for c in opt.choices]} if opt.kind == "enum" else {}
+            metavar = None if opt.kind in ("enum", "bool") else opt.kind.upper()
+            default = f" (default: {opt.default})" if opt.default not in ("", None) else ""
+            group.add_argument(opt.flag, dest=f"method_{opt.name}", default=None, metavar=metavar,
+                               help=f"{opt.help}{default}", **kw)
+
+
+def method_options(args, core) -> dict:
+    """The chosen method's options given on the command line; a flag of another method is refused."""
+    cls = core.method_class(args.method)
+    own = {o.name for o in cls.options}
+    given = {k[len("method_"):]: v for k, v in vars(args).items() if k.startswith("method_") and v is not None}
+    foreign = sorted(set(given) - own)
+    if foreign:
+        owners = {o.name: m for m, o in core.all_options()}
+        raise core.InputError(", ".join(f"--{f.replace('_', '-')} is an option of --method {owners.get(f, '?')}"
+                                        for f in foreign) + f", not of --method {args.method}")
+    return cls.settings(given)
+
+
 def build_parser() -> argparse.ArgumentParser:
+    _package()
+    from mimic.addon.retarget import core
     p = _Parser(prog="cli.py", description="Mimic: facial performance capture for Blender.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
@@ -73,9 +106,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--face", action="append", default=[], metavar="TRACK_ID=OBJECT",
                    help="drive OBJECT from track TRACK_ID (repeatable: several faces to several characters)")
     r.add_argument("--estimator", default=None, help="coefficient estimator for --video (default: mediapipe)")
-    r.add_argument("--method", default="arkit", help="retargeting method (default: arkit)")
+    r.add_argument("--method", default="arkit", help="retargeting method (default: arkit; available: "
+                   + ", ".join(core.methods()) + ")")
     r.add_argument("--mapping", help="mapping preset JSON (default: auto-match channel names)")
-    r.add_argument("--calibrate", default="none", help="neutral calibration: auto, none or a 0-based frame (default: none)")
+    r.add_argument("--secondary", action="append", default=[], metavar="OBJECT",
+                   help="secondary character driven through C-MLP from the primary --target (needs --method exprgen)")
+    r.add_argument("--landmarks", action="append", default=[], metavar="OBJECT=FILE.json",
+                   help="character landmark vertices for OBJECT (docs/character-landmarks.md; default: found "
+                        "automatically on a neutral render)")
+    r.add_argument("--cache", default=None, metavar="DIR",
+                   help="folder for pose libraries and trained models (default: Blender's user cache folder)")
+    add_method_options(r, core)
     r.add_argument("--filter", default="oneeuro", choices=["oneeuro", "kalman", "none"], help="temporal filter (default: oneeuro)")
     r.add_argument("--head-bone", default=None, help="armature bone head rotation drives (default: auto-find 'Head')")
     r.add_argument("--head-object", default=None,
@@ -171,6 +212,27 @@ def _pairs(args) -> list[tuple[int | None, str]]:
     return pairs
 
 
+def _landmark_files(items: list[str]) -> dict[str, str]:
+    from mimic.addon.errors import InputError
+
+    out = {}
+    for item in items:
+        obj, sep, path = item.partition("=")
+        if not sep or not obj or not path:
+            raise InputError(f"--landmarks expects OBJECT=FILE.json, got '{item}'")
+        if not Path(path).is_file():
+            raise InputError(f"landmark file not found: {path}")
+        out[obj] = path
+    return out
+
+
+def _summary(name: str, rep: dict) -> None:
+    unmatched = rep.get("unmatched_channels")
+    tail = f"; unmatched: {len(unmatched)} channels" if unmatched is not None else ""
+    print(f"  {name}: {len(rep['channels_keyed'])} channels, {rep['frames_keyed']} frames, {rep['keys']} keys{tail}",
+          file=sys.stderr)
+
+
 def cmd_retarget(mimic, args) -> int:
     import json
 
@@ -192,13 +254,10 @@ def cmd_retarget(mimic, args) -> int:
     _check_writable(out)
     if args.report:
         _check_writable(Path(args.report))
-    calibrate = args.calibrate
-    if calibrate not in ("auto", "none"):
-        if not calibrate.isdigit():
-            raise InputError(f"--calibrate expects auto, none or a frame number, got '{calibrate}'")
-        calibrate = int(calibrate)
+    from mimic.addon.retarget import core
     if args.method not in api.methods():
         raise InputError(f"unknown method '{args.method}' (available: {', '.join(api.methods())})")
+    settings = method_options(args, core)
     pairs = _pairs(args)
     if Path(bpy.data.filepath or "").resolve() != blend.resolve():
         print(f"opening {blend}", file=sys.stderr)
@@ -206,8 +265,23 @@ def cmd_retarget(mimic, args) -> int:
             bpy.ops.wm.open_mainfile(filepath=str(blend))
         except RuntimeError as exc:
             raise InputError(f"cannot open {blend}: {str(exc).strip().splitlines()[-1]}") from None
+    if args.method == "cmlp":
+        raise InputError("--method cmlp drives secondary characters from a primary one: give the primary as "
+                         "--target OBJ --method exprgen and each secondary as --secondary OBJ")
+    if args.secondary and args.method != "exprgen":
+        raise InputError("--secondary needs --method exprgen (secondaries are driven through C-MLP from the "
+                         "primary character's ExprGen values)")
+    state = {"cache_dir": args.cache, "landmarks": _landmark_files(args.landmarks), "progress": StderrProgress()}
+    built = {}
     for _, name in pairs:                         # fail before minutes of tracking
-        api.prepare(name, args.mapping, args.head_bone, args.head_object)
+        built[name] = api.prepare(name, args.mapping, args.head_bone, args.head_object, method=args.method,
+                                  method_options=settings, **state)[2]
+    secondaries = []
+    for name in args.secondary:
+        if len(built) != 1:
+            raise InputError("--secondary needs exactly one primary --target")
+        primary = next(iter(built.values()))
+        secondaries.append((name, api.prepare(name, None, None, None, method="cmlp", primary=primary, **state)[2]))
     if args.video:
         tracks = api.track(args.video, estimator=args.estimator, fps=args.fps, progress=StderrProgress())
         if not tracks.tracks:
@@ -219,12 +293,16 @@ def cmd_retarget(mimic, args) -> int:
     reports = []
     for face, name in pairs:
         print(f"retargeting track {'main' if face is None else face} -> {name}", file=sys.stderr)
-        rep = api.retarget(tracks, name, mapping=args.mapping, method=args.method, face=face, calibrate=calibrate,
-                           filter=args.filter, head_bone=args.head_bone, head_object=args.head_object,
-                           frame_offset=args.frame_offset,
+        rep = api.retarget(tracks, name, method=args.method, face=face, built=built[name],
+                           method_options=settings, filter=args.filter, frame_offset=args.frame_offset,
                            reduce=args.reduce)
-        print(f"  {name}: {len(rep['channels_keyed'])} channels, {rep['frames_keyed']} frames, "
-              f"{rep['keys']} keys; unmatched: {len(rep['unmatched_channels'])} channels", file=sys.stderr)
+        _summary(name, rep)
+        reports.append(rep)
+    for name, method in secondaries:
+        print(f"retargeting {pairs[0][1]} -> {name} (C-MLP)", file=sys.stderr)
+        rep = api.retarget(tracks, name, method="cmlp", face=pairs[0][0], built=method, filter=args.filter,
+                           frame_offset=args.frame_offset, reduce=args.reduce)
+        _summary(name, rep)
         reports.append(rep)
     bpy.ops.wm.save_as_mainfile(filepath=str(out.resolve()), copy=True)
     print(f"wrote {out}", file=sys.stderr)
@@ -237,8 +315,19 @@ def cmd_retarget(mimic, args) -> int:
     return 0
 
 
+def _dev(module: str):
+    """A development-only module (``addon/dev/``), which the installed extension does not ship."""
+    import importlib
+    from mimic.addon.errors import InputError
+    try:
+        return importlib.import_module(f"mimic.addon.dev.{module}")
+    except ImportError:
+        raise InputError(f"this command needs the development checkout (addon/dev/{module}.py is not "
+                         f"part of the installed extension)") from None
+
+
 def cmd_bench(mimic, args) -> int:
-    from mimic.addon.dev import benchmark
+    benchmark = _dev("benchmark")
     try:
         from mimic.operators import bench as bake_bench
     except ImportError:        # no bpy: tracking figures only
@@ -257,7 +346,7 @@ def cmd_bench_accuracy(mimic, args) -> int:
 
 
 def cmd_build(mimic, args) -> int:
-    from mimic.addon.dev import packaging
+    packaging = _dev("packaging")
     packaging.build(Path(args.out), source=Path(args.source_dir).resolve(), split=not args.no_split,
                     log=lambda m: print(m, file=sys.stderr))
     return 0

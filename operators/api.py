@@ -18,10 +18,10 @@ from ..addon.io import tracks as tracks_mod
 from ..addon.errors import InputError
 from ..addon.methods.arkit.mapping import Mapping, load_preset
 from ..addon.tracking.pipeline import track_video
-from ..addon.retarget.core import RetargetOptions, methods, retarget as core_retarget
+from ..addon.retarget.core import RetargetOptions, method_class, methods, retarget as core_retarget
 from ..addon.io.tracks import Tracks
 
-__all__ = ["track", "load_tracks", "prepare", "retarget", "retarget_many", "methods"]
+__all__ = ["track", "load_tracks", "prepare", "retarget", "retarget_many", "methods", "method_class"]
 
 
 def track(path: str | os.PathLike, *, estimator: str | None = None, fps: float | None = None,
@@ -44,47 +44,59 @@ def _object(target):
 
 
 def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bone: str | None = None,
-            head_object: str | None = None):
-    """Describe ``target`` and resolve its mapping (a preset path, a Mapping, or auto-match by name).
+            head_object: str | None = None, method: str = "arkit", method_options: dict | None = None,
+            **state):
+    """Describe ``target`` and build the retargeting method for it (for ``arkit``: resolve the
+    mapping, a preset path, a Mapping, or auto-match by name; for a learned method: its pose
+    library and trained model, from the cache when valid).
 
-    Raises ``InputError`` when the object is missing or nothing on it can be mapped, so callers can
-    fail before tracking a long clip. Returns (object, Character, Mapping).
+    Raises ``InputError`` when the object is missing or the method cannot drive it, so callers can
+    fail before tracking a long clip. Returns (object, Character, Method).
     """
-    from ..addon.retarget.core import create_mapping
     from .scene_data import describe
 
     obj = _object(target)
     character = describe(obj, head_bone=head_bone, head_object=head_object)
     if mapping is not None and not isinstance(mapping, Mapping):
         mapping = load_preset(mapping, character)
-    return obj, character, create_mapping(character, mapping)
+    cls = method_class(method)
+    built = cls.build(character, cls.settings(method_options), mapping=mapping, obj=obj, **state)
+    return obj, character, built
 
 
 def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | None = None, method: str = "arkit",
              face: int | None = None, calibrate: str | int = "none", filter: str = "oneeuro",
              head_bone: str | None = None, head_object: str | None = None, frame_offset: float = 0.0, reduce: float | None = None,
              expressiveness: dict | None = None, clip_name: str | None = None, scene=None,
-             cancel: Callable[[], bool] | None = None) -> dict:
+             cancel: Callable[[], bool] | None = None, method_options: dict | None = None,
+             built=None, **state) -> dict:
     """Bake one track onto one target object (a mesh with shape keys or an armature).
 
-    ``mapping``: a ``Mapping``, a preset JSON path, or None to auto-match by name. ``face``: the
-    track id (default: the longest track). ``calibrate``: "none", "auto" or a 0-based frame.
-    ``filter``: "oneeuro", "kalman" or "none". ``head_bone`` / ``head_object``: what head rotation
-    drives (default: a bone named like "Head" on an armature target; nothing on a mesh). Keys go into a new Action named after the clip,
-    at the scene's frame rate starting at the scene's start frame plus ``frame_offset``.
-    Returns the report (channels keyed, frames keyed, unmatched channels, frames with no face).
+    ``method``: a name from ``methods()``; ``method_options``: that method's options by name
+    (``method_class(method).options`` lists them; the same as the CLI flags and sidebar fields).
+    ``mapping`` (arkit): a ``Mapping``, a preset JSON path, or None to auto-match by name.
+    ``face``: the track id (default: the longest track). ``calibrate`` (arkit): "none", "auto" or a
+    0-based frame. ``filter``: "oneeuro", "kalman" or "none". ``head_bone`` / ``head_object``: what
+    head rotation drives (default: a bone named like "Head" on an armature target; nothing on a
+    mesh). ``built``: a method already built by ``prepare`` (not rebuilt). Keys go into a new
+    Action named after the clip, at the scene's frame rate starting at the scene's start frame plus
+    ``frame_offset``. Returns the report (channels keyed, frames keyed, unmatched channels, frames
+    with no face).
     """
     import bpy
     from .bake import bake
     from .scene_data import scene_fps
 
     scene = scene or bpy.context.scene
-    obj, character, mapping = prepare(target, mapping, head_bone, head_object)
-    options = RetargetOptions(method=method, calibrate=calibrate, filter=filter,
-                              expressiveness=dict(expressiveness or {}), frame_offset=frame_offset,
-                              start_frame=scene.frame_start)
-    curves = core_retarget(tracks, character, track_id=face, mapping=mapping, options=options,
-                           scene_fps=scene_fps(scene))
+    opts = dict(method_options or {})
+    if method == "arkit":
+        opts.setdefault("calibrate", calibrate)
+        opts.setdefault("expressiveness", dict(expressiveness or {}))
+    if built is None:
+        _, _, built = prepare(target, mapping, head_bone, head_object, method=method, method_options=opts, **state)
+    options = RetargetOptions(method=method, filter=filter, frame_offset=frame_offset,
+                              start_frame=scene.frame_start, method_options=opts)
+    curves = core_retarget(tracks, built, track_id=face, options=options, scene_fps=scene_fps(scene))
     clip = clip_name or Path(tracks.source).stem or "mimic"
     record = bake(curves, clip, reduce=reduce, cancel=cancel)
     report = dict(curves.report)

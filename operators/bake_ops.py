@@ -18,7 +18,7 @@ from bpy.types import Operator
 from ..addon.retarget import cliprange
 from ..addon.errors import InputError
 from ..addon.progress import Progress
-from ..addon.retarget.core import TargetCurves, retarget as core_retarget
+from ..addon.retarget.core import TargetCurves, build as core_build, retarget as core_retarget
 from . import convert, state
 from .bake import BakeRecord, bake_steps
 from .common import refuse, report_error, report_status, tracks_ready
@@ -73,13 +73,24 @@ class BakeJob:
         start, end = cliprange.resolve(tracks.frame_count, s.range_start if s.use_range else 0,
                                        s.range_end if s.use_range else None)
         offset = cliprange.retarget_offset(tracks.times, start, fps, s.frame_offset)
-        options = convert.retarget_options(s, scene.frame_start, frame_offset=offset)
         plans = []
-        for item in items:
+        built = {}
+        for item in sorted(items, key=lambda i: i.method == "cmlp"):   # primaries before their secondaries
+            options = convert.retarget_options(s, scene.frame_start, frame_offset=offset, item=item)
             character = describe(item.object, head_bone=item.head_bone or None)
-            mapping = convert.mapping_from_rows(item, character)
-            curves = core_retarget(tracks, character, track_id=None if item.track_id < 0 else item.track_id,
-                                   mapping=mapping, options=options, scene_fps=fps)
+            mapping = convert.mapping_from_rows(item, character) if item.method == "arkit" else None
+            primary = None
+            if item.method == "cmlp":
+                if item.primary is None:
+                    raise InputError(f"target '{item.object.name}' uses C-MLP: choose its primary character")
+                primary = built.get(item.primary.name)
+                if primary is None:
+                    raise InputError(f"C-MLP target '{item.object.name}': its primary '{item.primary.name}' "
+                                     f"must be a target driven by ExprGen")
+            method = core_build(character, options, mapping=mapping, obj=item.object, primary=primary)
+            built[item.object.name] = method
+            curves = core_retarget(tracks, method, track_id=None if item.track_id < 0 else item.track_id,
+                                   options=options, scene_fps=fps)
             if s.use_range:
                 first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start,
                                                      s.frame_offset)

@@ -91,9 +91,13 @@ def expressiveness(settings) -> dict:
     return {r: float(getattr(settings, r)) for r in REGIONS if abs(getattr(settings, r) - 1.0) > 1e-6}
 
 
-def retarget_options(settings, start_frame: int, frame_offset: float | None = None) -> RetargetOptions:
-    return RetargetOptions(method=settings.method, calibrate=calibration(settings), filter=settings.filter,
-                           expressiveness=expressiveness(settings),
+def retarget_options(settings, start_frame: int, frame_offset: float | None = None, item=None) -> RetargetOptions:
+    """The shared settings, plus the target's method and its options (``item``: a target row)."""
+    from .properties import method_settings
+    method = item.method if item is not None else "arkit"
+    own = method_settings(item) if item is not None else {}
+    return RetargetOptions(method=method, calibrate=calibration(settings), filter=settings.filter,
+                           expressiveness=expressiveness(settings), method_options=own,
                            frame_offset=float(settings.frame_offset if frame_offset is None else frame_offset),
                            start_frame=int(start_frame))
 

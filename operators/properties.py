@@ -18,7 +18,7 @@ from bpy.types import PropertyGroup
 from ..addon.tracking import estimators
 from ..addon.retarget.filters import FILTERS
 from ..addon.methods.arkit.naming import DEFAULT_SOURCES
-from ..addon.retarget.core import methods
+from ..addon.retarget.core import method_class, methods
 
 _FILTER_LABELS = {
     "oneeuro": ("One Euro", "Adaptive low-pass filter: smooths jitter, keeps fast motion (default)"),
@@ -35,7 +35,7 @@ def _estimator_items():
 
 ESTIMATOR_ITEMS = _estimator_items()
 _DEFAULT_ESTIMATOR = estimators.DEFAULT if estimators.DEFAULT in estimators.names() else ESTIMATOR_ITEMS[0][0]
-METHOD_ITEMS = [(m, m.upper() if m == "arkit" else m.title(), f"Retargeting method '{m}'") for m in methods()]
+METHOD_ITEMS = [(m, method_class(m).label, method_class(m).description) for m in methods()]
 CALIBRATION_ITEMS = [
     ("NONE", "None", "Use the tracked values as they are"),
     ("AUTO", "Auto", "Subtract the most neutral frame of the clip (found automatically)"),
@@ -82,6 +82,54 @@ class MIMIC_PG_mapping_row(PropertyGroup):
     enabled: BoolProperty(name="Enabled", default=True, description="Bake this row")
 
 
+def _option_property(opt):
+    """The bpy property for one declared method option (``addon.retarget.core.Option``)."""
+    common = {"name": opt.title, "description": opt.help}
+    limits = {k: v for k, v in (("min", opt.minimum), ("max", opt.maximum)) if v is not None}
+    if opt.kind == "float":
+        return FloatProperty(default=float(opt.default), **limits, **common)
+    if opt.kind == "int":
+        return IntProperty(default=int(opt.default), **{k: int(v) for k, v in limits.items()}, **common)
+    if opt.kind == "bool":
+        return BoolProperty(default=bool(opt.default), **common)
+    if opt.kind == "enum":
+        return EnumProperty(items=[tuple(c) for c in opt.choices], default=opt.default, **common)
+    return StringProperty(default=str(opt.default), subtype="DIR_PATH" if opt.kind == "path" else "NONE", **common)
+
+
+def _method_groups():
+    """One PropertyGroup per method with its sidebar options (as Rigify's ``add_parameters``), and the
+    group holding one of each: the properties come from the methods' own declarations."""
+    groups, pointers = [], {}
+    for name in methods():
+        opts = [o for o in method_class(name).options if o.ui]
+        if not opts:
+            continue
+        cls = type(f"MIMIC_PG_method_{name}", (PropertyGroup,),
+                   {"__annotations__": {o.name: _option_property(o) for o in opts},
+                    "__doc__": f"Options of the '{name}' retargeting method"})
+        groups.append(cls)
+        pointers[name] = PointerProperty(type=cls)
+    holder = type("MIMIC_PG_method_options", (PropertyGroup,),
+                  {"__annotations__": pointers, "__doc__": "Every method's options for one target"})
+    return tuple(groups), holder
+
+
+METHOD_GROUPS, MIMIC_PG_method_options = _method_groups()
+
+
+def method_settings(item) -> dict:
+    """The target's chosen method's sidebar options, by option name."""
+    group = getattr(item.options, item.method, None)
+    if group is None:
+        return {}
+    return {o.name: getattr(group, o.name) for o in method_class(item.method).options if o.ui}
+
+
+def _secondary_poll(self, obj):
+    return obj.type == "MESH"
+
+
 class MIMIC_PG_target(PropertyGroup):
     """A character object to bake onto, the track it follows and its mapping table."""
     object: PointerProperty(name="Object", type=bpy.types.Object, poll=_object_poll,
@@ -91,6 +139,10 @@ class MIMIC_PG_target(PropertyGroup):
                           description="Tracked face to follow (-1: the main face, the longest track)")
     head_bone: StringProperty(name="Head Bone", description="Armature bone driven by head rotation "
                               "(empty: found by name)")
+    method: EnumProperty(name="Method", items=METHOD_ITEMS, description="How this target's controls are driven")
+    options: PointerProperty(type=MIMIC_PG_method_options)
+    primary: PointerProperty(name="Primary", type=bpy.types.Object, poll=_secondary_poll,
+                             description="C-MLP: the primary character (driven by ExprGen) this one follows")
     rows: CollectionProperty(type=MIMIC_PG_mapping_row)
     active_row: IntProperty(name="Active Row", default=0)
     unmatched_sources: CollectionProperty(type=PropertyGroup, description="Tracked channels no row uses")
@@ -127,7 +179,6 @@ class MIMIC_PG_settings(PropertyGroup):
     targets: CollectionProperty(type=MIMIC_PG_target)
     active_target: IntProperty(name="Active Target", default=0)
     # retargeting
-    method: EnumProperty(name="Method", items=METHOD_ITEMS, description="Retargeting method")
     calibration_mode: EnumProperty(name="Calibration", items=CALIBRATION_ITEMS, default="NONE")
     calibration_frame: IntProperty(name="Neutral Frame", default=0, min=0,
                                    description="Clip frame (0-based) with the actor's neutral face")
@@ -146,7 +197,7 @@ class MIMIC_PG_settings(PropertyGroup):
     status: StringProperty(name="Status")
 
 
-CLASSES = (MIMIC_PG_mapping_row, MIMIC_PG_target, MIMIC_PG_tracked, MIMIC_PG_settings)
+CLASSES = (MIMIC_PG_mapping_row, *METHOD_GROUPS, MIMIC_PG_method_options, MIMIC_PG_target, MIMIC_PG_tracked, MIMIC_PG_settings)
 REGIONS = ("brows", "eyes", "mouth", "jaw")
 
 

@@ -12,6 +12,7 @@ from ..operators import state
 from ..operators.convert import short_name
 from ..operators.properties import REGIONS, active_target
 from ..operators.track_ops import is_image_source
+from ..addon.retarget.core import method_class
 
 LISTED = 8
 
@@ -103,6 +104,20 @@ class MIMIC_PT_targets(_MimicPanel, Panel):
         layout.prop(item, "track_id", text="Face")
         if item.object is not None and item.object.type == "ARMATURE":
             layout.prop_search(item, "head_bone", item.object.data, "bones", text="Head Bone")
+        layout.prop(item, "method")
+        if item.method == "cmlp":
+            layout.prop(item, "primary")
+        draw_method_options(layout, item)
+
+
+def draw_method_options(layout, item) -> None:
+    """The target's method options, drawn from the method's own declaration (``Method.options``)."""
+    group = getattr(item.options, item.method, None)
+    if group is None:
+        return
+    for opt in method_class(item.method).options:
+        if opt.ui:
+            layout.prop(group, opt.name)
 
 
 class MIMIC_PT_mapping(_MimicPanel, Panel):
@@ -192,8 +207,6 @@ class MIMIC_PT_bake(_MimicPanel, Panel):
         s = context.scene.mimic
         layout = self.layout
         col = _property_split(layout.column())
-        if len(s.bl_rna.properties["method"].enum_items) > 1:
-            col.prop(s, "method")
         col.prop(s, "frame_offset")
         scene = context.scene
         col.label(text=f"Clip starts at scene frame {scene.frame_start + s.frame_offset}")

@@ -29,7 +29,7 @@ ROOT = Path(__file__).resolve().parents[2]
 MANIFEST = "blender_manifest.toml"
 SETUP_HINT = "run setup.sh first"
 # Never inside a zip (dev-only); checked after every build.
-FORBIDDEN_PREFIXES = ("training/", "tests/", "docs/", ".venv", ".cache/", ".ci/", "dist/", "out/", "shared/",
+FORBIDDEN_PREFIXES = ("training/", "addon/dev/", "tests/", "docs/", ".venv", ".cache/", ".ci/", "dist/", "out/", "shared/",
                       "setup.sh", "requirements.txt", "pytest.ini", ".git")
 # What may sit at the top of a zip; anything else (a stray .blend, a scratch folder) stops the build: add it
 # here if it is meant to ship, or to [build] paths_exclude_pattern in blender_manifest.toml if not.

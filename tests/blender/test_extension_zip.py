@@ -78,6 +78,7 @@ def test_zips_hold_package_models_and_their_wheels(built):
         expected = sorted(w.removeprefix("./") for w in manifest["wheels"] if _wheel_platform(w) == plat)
         assert wheels == expected, (plat, wheels)
         assert not [n for n in names if n.split("/")[0] in ("training", "tests", "docs", ".ci", ".venv", ".cache")]
+        assert not [n for n in names if n.startswith("addon/dev/")], "dev-only tools shipped"
         assert not [n for n in names if n.endswith((".pyc", ".sh")) or "__pycache__" in n]
         assert f'platforms = ["{plat}"]' in shipped_manifest  # blender_ext.py's [build.generated] section
         print(f"[size] {path.name}: {path.stat().st_size / 1e6:.1f} MB, {len(names)} files")
