@@ -4,7 +4,9 @@ The detector runs only when needed: when there is no face, after a shot cut, whe
 is lost (presence drops or its box leaves the frame) and every ``redetect_interval`` frames to
 pick up faces entering the shot (those scheduled runs can be computed ahead, off the main thread). Track ids are stable: a face
 lost for a few frames and found again at the same place keeps its id; a shot cut ends every
-track. Per-frame results go into compact growable numpy buffers (memory flat in clip length).
+track (that bookkeeping is ``association.TrackAssociator``'s, on plain boxes). Per-frame results go
+into compact growable numpy buffers (memory flat in clip length). The models (detector, landmark
+model, coefficient estimator) can be passed in, e.g. scripted fakes in tests.
 """
 from __future__ import annotations
 
@@ -12,15 +14,17 @@ import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from . import pose as pose_mod
 from . import roi as roi_mod
 from ..channels import ARKIT_52
-from .detection import FULL_RANGE, SHORT_RANGE, Detection, FaceDetector, box_iou, weighted_nms
+from .association import TrackAssociator
+from .detection import FULL_RANGE, SHORT_RANGE, Detection, FaceDetector, weighted_nms
 from .estimators import Estimator, FaceObservation
-from .landmarker import FaceLandmarker
+from .landmarker import FaceLandmarker, LandmarkResult
 from ..io.tracks import N_LANDMARKS, Track
 
 
@@ -73,8 +77,6 @@ class _Live:
     id: int
     buffer: _Buffer
     landmarks: np.ndarray          # last landmarks (image px)
-    last_frame: int
-    shot: int
     adjust: tuple[float, float] = (0.0, 1.0)   # (angle offset, size ratio) of the crop that last worked
 
 
@@ -86,30 +88,52 @@ class TrackerStats:
 
 
 class FaceTracker:
-    """Feed frames in order with ``update``; collect finished tracks with ``finish``."""
+    """Feed frames in order with ``update``; collect finished tracks with ``finish``.
+
+    ``estimator``: the coefficient estimator (default: ``estimators.create()``). ``detector``: a
+    callable image -> list[Detection] (default: the short-range BlazeFace model, plus the
+    full-range one when ``options.full_range``, merged). ``landmarker``: a callable
+    (image, Roi) -> LandmarkResult (default: the 478-point landmark model).
+    """
 
     MAX_PENDING = 8   # faces awaiting pose/coefficients before the main thread waits for the worker
 
-    def __init__(self, estimator: Estimator, options: TrackerOptions | None = None):
+    def __init__(self, estimator: Estimator | None = None, options: TrackerOptions | None = None, *,
+                 detector: Callable[[np.ndarray], list[Detection]] | None = None,
+                 landmarker: Callable[[np.ndarray, roi_mod.Roi], LandmarkResult] | None = None):
         self.opt = options or TrackerOptions()
+        if estimator is None:
+            from . import estimators  # noqa: PLC0415
+            estimator = estimators.create()
         self.estimator = estimator
-        self.landmarker = FaceLandmarker()
-        self.detectors = [FaceDetector(SHORT_RANGE)]
-        if self.opt.full_range:
-            self.detectors.append(FaceDetector(FULL_RANGE))
-        self.active: list[_Live] = []
-        self.dormant: list[_Live] = []
+        self.landmarker = landmarker if landmarker is not None else FaceLandmarker()
+        if detector is not None:
+            self.detectors = [detector]
+        else:
+            self.detectors = [FaceDetector(SHORT_RANGE)]
+            if self.opt.full_range:
+                self.detectors.append(FaceDetector(FULL_RANGE))
+        self.assoc = TrackAssociator(max_gap=self.opt.max_gap, revive_iou=self.opt.revive_iou,
+                                     duplicate_iou=self.opt.duplicate_iou, max_faces=self.opt.max_faces)
+        self.live: dict[int, _Live] = {}   # live and dormant tracks' buffers, by id
         self.finished: list[Track] = []
-        self.next_id = 0
-        self.shot = 0
         self.stats = TrackerStats()
         # head pose and coefficients need nothing from later frames: a worker thread computes them
         # while the main thread runs the next frame's landmarks (bounded queue, results kept in order)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mimic-estimate")
         self._pending: deque = deque()
 
+    @property
+    def next_id(self) -> int:
+        return self.assoc.next_id
+
+    @property
+    def shot(self) -> int:
+        return self.assoc.shot
+
     # -- helpers -------------------------------------------------------------------------------
-    def _end(self, live: _Live) -> None:
+    def _end(self, track_id: int) -> None:
+        live = self.live.pop(track_id)
         self._collect(block=True)
         if live.buffer.n:
             self.finished.append(live.buffer.freeze(live.id))
@@ -172,45 +196,31 @@ class FaceTracker:
         """Process frame ``index``. ``cut``: it starts a new shot. ``detections``: the detector's result
         for this frame if it was computed ahead of time (see ``scheduled``)."""
         h, w = image.shape[:2]
-        opt = self.opt
-        if cut:
-            for live in self.active + self.dormant:
-                self._end(live)
-            self.active, self.dormant = [], []
-            self.shot += 1
-        # expire dormant tracks
-        keep = []
-        for live in self.dormant:
-            if index - live.last_frame > opt.max_gap:
-                self._end(live)
-            else:
-                keep.append(live)
-        self.dormant = keep
+        assoc = self.assoc
+        for tid in assoc.start(index, cut):   # a cut ends every track; dormant ones missing too long end
+            self._end(tid)
 
-        # 1. propagate tracked faces from their previous landmarks
-        # (track, landmarks, presence, from the detector, crop, landmark box)
-        observed: list[tuple[_Live, np.ndarray, float, bool, roi_mod.Roi, np.ndarray]] = []
-        lost = False
-        for live in self.active:
+        # 1. follow tracked faces from their previous landmarks
+        # per track id: (landmarks, presence, crop)
+        seen: dict[int, tuple[np.ndarray, float, roi_mod.Roi]] = {}
+        for tid in assoc.live_ids():
+            live = self.live[tid]
             base = roi_mod.from_landmarks(live.landmarks)
             fit = self._fit(image, base, first=roi_mod.adjusted(base, *live.adjust))
             if fit is not None:
                 live.adjust = (fit[1].angle - base.angle, fit[1].side / base.side)
                 lms = fit[0].landmarks
-                observed.append((live, lms, fit[0].presence, False, fit[1], roi_mod.landmark_box(lms)))
+                seen[tid] = (lms, fit[0].presence, fit[1])
+                assoc.follow(tid, roi_mod.landmark_box(lms))
             else:
-                lost = True
-                self.dormant.append(live)
-        self.active = [o[0] for o in observed]
+                assoc.follow(tid, None)   # lost: dormant until found again or expired
 
         # 2. detect when needed
-        if lost or not self.active or self.scheduled(index, cut):
-            boxes = [o[5] for o in observed]
+        if assoc.needs_detection(self.scheduled(index, cut)):
             for det in self._detect(image, detections):
-                if len(observed) >= opt.max_faces:
+                if assoc.full():
                     break
-                cx, cy = (det.box[0] + det.box[2]) / 2, (det.box[1] + det.box[3]) / 2
-                if any(b[0] <= cx <= b[2] and b[1] <= cy <= b[3] for b in boxes):
+                if assoc.covered(det.box) is not None:
                     continue  # already tracked
                 fit = self._fit(image, roi_mod.from_detection(det.box, det.keypoints))
                 if fit is None:
@@ -218,32 +228,29 @@ class FaceTracker:
                 # a second pass from the first landmarks gives the crop tracked frames will see
                 second = self._fit(image, roi_mod.from_landmarks(fit[0].landmarks), search=False)
                 res, roi = second if second is not None else fit
-                box = roi_mod.landmark_box(res.landmarks)
-                if any(box_iou(box, b) > opt.duplicate_iou for b in boxes):
-                    continue
-                live = self._revive(box) or _Live(self._new_id(), _Buffer(), res.landmarks, index, self.shot)
-                self.active.append(live)
-                observed.append((live, res.landmarks, res.presence, True, roi, box))
-                boxes.append(box)
+                claim = assoc.claim(roi_mod.landmark_box(res.landmarks))
+                if claim is None:
+                    continue  # duplicate of a face seen this frame
+                tid, is_new = claim
+                if is_new:
+                    self.live[tid] = _Live(tid, _Buffer(), res.landmarks)
+                seen[tid] = (res.landmarks, res.presence, roi)
 
-        # 3. drop duplicates (two tracks converged on one face): keep the older id
-        observed.sort(key=lambda o: o[0].id)
-        kept: list = []
-        for o in observed:
-            if any(box_iou(o[5], k[5]) > opt.duplicate_iou for k in kept):
-                self._end(o[0])
-                continue
-            kept.append(o)
-        self.active = [o[0] for o in kept]
+        # 3. drop duplicates (two tracks converged on one face: the older id stays)
+        frame = assoc.finish_frame()
+        for tid in frame.ended:
+            if tid in self.live:   # (those ended at the start of the frame are gone already)
+                self._end(tid)
 
         # 4. per-face results: the row now, head pose and coefficients from the worker thread
-        for live, lms, presence, detected, roi, box in kept:
-            live.buffer.append(frames=index, box=box, presence=presence, detected=detected,
+        for tid, box in frame.tracks.items():
+            live = self.live[tid]
+            lms, presence, roi = seen[tid]
+            live.buffer.append(frames=index, box=box, presence=presence, detected=tid in frame.detected,
                                landmarks=lms)
             job = self._worker.submit(self._analyse, FaceObservation(image, lms, roi), w, h)
             self._pending.append((live.buffer, live.buffer.n - 1, job))
             live.landmarks = lms
-            live.last_frame = index
         self._collect(block=len(self._pending) > self.MAX_PENDING)
 
     def _analyse(self, face: FaceObservation, w: int, h: int):
@@ -263,24 +270,9 @@ class FaceTracker:
             self.stats.seconds["pose"] += t_pose
             self.stats.seconds["estimate"] += t_est
 
-    def _new_id(self) -> int:
-        self.next_id += 1
-        return self.next_id - 1
-
-    def _revive(self, box: np.ndarray) -> _Live | None:
-        best, best_iou = None, self.opt.revive_iou
-        for live in self.dormant:
-            iou = box_iou(box, roi_mod.landmark_box(live.landmarks))
-            if live.shot == self.shot and iou > best_iou:
-                best, best_iou = live, iou
-        if best is not None:
-            self.dormant.remove(best)
-        return best
-
     def finish(self) -> list[Track]:
-        for live in self.active + self.dormant:
-            self._end(live)
-        self.active, self.dormant = [], []
+        for tid in self.assoc.end_all():
+            self._end(tid)
         self._worker.shutdown(wait=True)
         tracks = sorted(self.finished, key=lambda t: t.id)
         for t in tracks:
