@@ -21,7 +21,7 @@ from ..addon.tracking.pipeline import track_video
 from ..addon.retarget.core import RetargetOptions, method_class, methods, retarget as core_retarget
 from ..addon.io.tracks import Tracks
 
-__all__ = ["track", "load_tracks", "prepare", "retarget", "retarget_many", "methods", "method_class"]
+__all__ = ["track", "load_tracks", "prepare", "build_method", "retarget", "retarget_many", "methods", "method_class"]
 
 
 def track(path: str | os.PathLike, *, estimator: str | None = None, fps: float | None = None,
@@ -59,9 +59,30 @@ def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bon
     character = describe(obj, head_bone=head_bone, head_object=head_object)
     if mapping is not None and not isinstance(mapping, Mapping):
         mapping = load_preset(mapping, character)
+    return obj, character, build_method(obj, character, method, method_options, mapping=mapping, **state)
+
+
+def build_method(obj, character, method: str = "arkit", method_options: dict | None = None, *,
+                 mapping: Mapping | None = None, primary=None, cache_dir=None, landmarks: dict | None = None,
+                 progress: Callable | None = None, library_mixtures: int | None = None):
+    """The method ``method`` built for ``character`` (the description of ``obj``).
+
+    A learned method (``needs_library``) gets the character's pose library first, from the cache
+    when valid (``cache_dir``, default Blender's user cache folder), otherwise built with progress;
+    ``landmarks``: {object name: landmark file} overrides the automatic landmarks."""
     cls = method_class(method)
-    built = cls.build(character, cls.settings(method_options), mapping=mapping, obj=obj, **state)
-    return obj, character, built
+    settings = cls.settings(method_options)
+    state: dict = {"mapping": mapping, "obj": obj, "primary": primary, "progress": progress}
+    if getattr(cls, "needs_library", False):
+        from .character_analysis import build_library, default_cache_dir
+        cache = Path(cache_dir) if cache_dir else default_cache_dir()
+        mixtures = library_mixtures if library_mixtures is not None else settings.get(
+            "samples", method_class("exprgen").settings({})["samples"])
+        state["library"] = build_library(obj, character, cache_dir=cache,
+                                         landmarks=(landmarks or {}).get(obj.name), n_random=int(mixtures),
+                                         progress=progress)
+        state["cache_dir"] = cache
+    return cls.build(character, settings, **state)
 
 
 def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | None = None, method: str = "arkit",

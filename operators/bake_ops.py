@@ -18,8 +18,8 @@ from bpy.types import Operator
 from ..addon.retarget import cliprange
 from ..addon.errors import InputError
 from ..addon.progress import Progress
-from ..addon.retarget.core import TargetCurves, build as core_build, retarget as core_retarget
-from . import convert, state
+from ..addon.retarget.core import TargetCurves, retarget as core_retarget
+from . import api, convert, state
 from .bake import BakeRecord, bake_steps
 from .common import refuse, report_error, report_status, tracks_ready
 from .progress_ui import ProgressDisplay
@@ -87,7 +87,8 @@ class BakeJob:
                 if primary is None:
                     raise InputError(f"C-MLP target '{item.object.name}': its primary '{item.primary.name}' "
                                      f"must be a target driven by ExprGen")
-            method = core_build(character, options, mapping=mapping, obj=item.object, primary=primary)
+            method = api.build_method(item.object, character, item.method, options.method_options, mapping=mapping,
+                                      primary=primary)
             built[item.object.name] = method
             curves = core_retarget(tracks, method, track_id=None if item.track_id < 0 else item.track_id,
                                    options=options, scene_fps=fps)

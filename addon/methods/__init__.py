@@ -3,7 +3,7 @@ human expression → character controls; ``cmlp``: primary → secondary charact
 itself with ``addon.retarget.core`` when imported; ``load_all()`` imports every one."""
 import importlib
 
-METHOD_PACKAGES = ("arkit",)
+METHOD_PACKAGES = ("arkit", "exprgen")
 
 
 def load_all() -> None:

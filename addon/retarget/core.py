@@ -170,11 +170,17 @@ class Solution:
 
 class Method:
     """A retargeting method built for one character. Subclasses set ``name``, ``label``,
-    ``description``, ``options`` and implement ``build`` (classmethod) and ``solve``."""
+    ``description``, ``options`` and implement ``build`` (classmethod) and ``solve``.
+
+    ``needs_library``: the Blender layer must hand ``build`` the character's pose library
+    (``library=``); ``filter_outputs``: the shared filter runs on the method's output controls
+    (a learned method reads landmarks, not filterable channels) instead of only its inputs."""
     name = "base"
     label = "Base"
     description = ""
     options: tuple[Option, ...] = ()
+    needs_library = False
+    filter_outputs = False
 
     def __init__(self, character: Character, settings: dict):
         self.character = character
@@ -259,6 +265,9 @@ def solve_track(method: Method, tracks: Tracks, track: Track, options: RetargetO
         filters.smooth(np.zeros((0, 0)), np.zeros(0), [], method=options.filter, **options.filter_params)
     source = Source(tracks, track, channels, present)
     sol = method.solve(source)
+    if getattr(method, "filter_outputs", False) and options.filter != "none" and sol.values.shape[1]:
+        sol.values = filters.smooth(sol.values, tracks.times, [c.name for c in sol.controls],
+                                    method=options.filter, **options.filter_params)
     columns = sol.rotation if sol.rotation is not None else rotation.default_columns(method.character, channels)
     rot_controls, rot_values = rotation.compose(method.character, columns, source.frame_count)
     controls = list(sol.controls) + rot_controls

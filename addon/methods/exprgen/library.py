@@ -1,0 +1,296 @@
+"""Per-character pose library and character landmarks for the ExprGen retarget method (no bpy).
+
+ExprGen learns human expression → character controls from what the controls *do* geometrically.
+The Blender layer (``operators/character_analysis.py``) evaluates the character at the poses
+``sample_poses`` picks and stores, per pose, the control values, the positions of 20 named facial
+landmark vertices and of the face-region vertices, in a ``PoseLibrary`` cached as an ``.npz`` keyed
+by ``character_hash`` (rest mesh + topology size + controls and their ranges): any rig change
+invalidates the cache.
+
+Sides: "left" is the character's own left, +X in Blender's front view (the face looks toward -Y).
+MediaPipe's 478-point canonical face model (``models/face_geometry.npz``) uses the same
+convention: the subject's left has +x (e.g. left eye outer corner 263 at x = +4.45, right 33 at
+-4.45; y up, z toward the viewer), i.e. the subject's left is the *image right* of a frontal photo.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from ...errors import InputError, OutputError, read_json
+from .features import LANDMARKS, MEDIAPIPE_INDEX  # noqa: F401
+
+# The 20 named points and the MediaPipe landmark each one is found from: one definition (features.py),
+# shared by the human side and the automatic character landmarks.
+LANDMARK_NAMES: tuple[str, ...] = LANDMARKS
+
+LANDMARKS_FORMAT = "mimic-character-landmarks"
+LANDMARKS_VERSION = 1
+LIBRARY_FORMAT = "mimic-pose-library"
+LIBRARY_VERSION = 1
+SINGLE_STRENGTHS = (0.25, 0.5, 0.75, 1.0)
+
+
+# ----------------------------------------------------------------------------------------------
+# pose sampling
+
+def _range(control) -> tuple[float, float]:
+    lo, hi = float(control.minimum), float(control.maximum)
+    return (lo, hi) if lo <= hi else (hi, lo)
+
+
+def neutral_values(controls: Sequence, rest: Sequence[float] | None = None) -> np.ndarray:
+    """(C,) neutral control values: ``rest`` (default 0) clipped into each control's range."""
+    base = np.zeros(len(controls)) if rest is None else np.asarray(rest, np.float64)
+    lo = np.array([_range(c)[0] for c in controls])
+    hi = np.array([_range(c)[1] for c in controls])
+    return np.clip(base, lo, hi).astype(np.float32)
+
+
+def sample_poses(controls: Sequence, n_random: int = 64, seed: int = 0,
+                 pairs: Sequence[tuple[int, int]] | None = None,
+                 rest: Sequence[float] | None = None,
+                 strengths: Sequence[float] = SINGLE_STRENGTHS) -> np.ndarray:
+    """Control values (P, C) float32 within each control's [minimum, maximum], in this order:
+
+    1. the neutral pose (``rest`` or 0, clipped into range);
+    2. each control alone at ``strengths`` of its range toward the maximum, and toward the
+       minimum too when the range extends below the neutral value (e.g. [-1, 1]);
+    3. each symmetric pair (indices into ``controls``; e.g. ``smile_L``/``smile_R``) both at the
+       same strengths;
+    4. ``n_random`` sparse mixtures: 2-4 controls (never more than C) at uniform random strengths
+       (toward either end of the range), the rest neutral.
+
+    Deterministic for a given ``seed``.
+    """
+    n = len(controls)
+    lo = np.array([_range(c)[0] for c in controls], np.float64)
+    hi = np.array([_range(c)[1] for c in controls], np.float64)
+    neutral = np.clip(np.zeros(n) if rest is None else np.asarray(rest, np.float64), lo, hi)
+    rows = [neutral.copy()]
+
+    def toward(i: int, s: float, up: bool) -> float:
+        end = hi[i] if up else lo[i]
+        return neutral[i] + s * (end - neutral[i])
+
+    for i in range(n):
+        for up in (True, False):
+            end = hi[i] if up else lo[i]
+            if abs(end - neutral[i]) < 1e-6:
+                continue
+            for s in strengths:
+                r = neutral.copy()
+                r[i] = toward(i, s, up)
+                rows.append(r)
+    for a, b in (pairs or ()):
+        if not (0 <= a < n and 0 <= b < n) or a == b:
+            raise InputError(f"symmetric pair ({a}, {b}) is not two different controls of {n}")
+        for s in strengths:
+            r = neutral.copy()
+            r[a], r[b] = toward(a, s, True), toward(b, s, True)
+            rows.append(r)
+    rng = np.random.default_rng(seed)
+    if n > 0:
+        for _ in range(int(n_random)):
+            k = int(rng.integers(2, 5)) if n >= 2 else 1
+            k = min(k, n)
+            active = rng.choice(n, size=k, replace=False)
+            r = neutral.copy()
+            for i in active:
+                up = bool(rng.random() < 0.5) if lo[i] + 1e-6 < neutral[i] < hi[i] - 1e-6 else hi[i] - neutral[i] > 1e-6
+                r[i] = toward(int(i), float(rng.uniform(0.2, 1.0)), up)
+            rows.append(r)
+    out = np.array(rows, np.float32).reshape(-1, n)
+    return np.clip(out, lo.astype(np.float32), hi.astype(np.float32))
+
+
+def single_control_rows(values: np.ndarray) -> dict[int, list[int]]:
+    """{control index: pose indices} of the poses that differ from pose 0 in exactly that control."""
+    diff = np.abs(values - values[:1]) > 1e-7
+    out: dict[int, list[int]] = {}
+    for p in np.nonzero(diff.sum(axis=1) == 1)[0]:
+        out.setdefault(int(np.argmax(diff[p])), []).append(int(p))
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# hashing and the library file
+
+def character_hash(rest_positions: np.ndarray, face_count: int, controls: Sequence,
+                   extra: str = "") -> str:
+    """sha256 (hex) of the mesh's rest vertex positions (rounded to 0.01 mm), its topology size
+    (vertex and face counts) and the controls (keys and ranges): any rig change gives a new hash."""
+    p = np.round(np.asarray(rest_positions, np.float64).reshape(-1, 3), 5)
+    p = p + 0.0   # -0.0 → 0.0
+    h = hashlib.sha256()
+    h.update(f"{LIBRARY_FORMAT}/{LIBRARY_VERSION};{len(p)};{int(face_count)};".encode())
+    h.update(p.astype("<f8").tobytes())
+    for c in controls:
+        h.update(f"{c.key}|{c.kind}|{float(c.minimum):.6g}|{float(c.maximum):.6g};".encode())
+    h.update(extra.encode())
+    return h.hexdigest()
+
+
+def cache_path(cache_dir: str | Path, object_name: str, hash: str) -> Path:
+    """``<cache_dir>/<safe object name>-<first 16 hex of hash>.npz``."""
+    safe = "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in object_name) or "object"
+    return Path(cache_dir) / f"{safe}-{hash[:16]}.npz"
+
+
+def mimic_version() -> str:
+    """The extension version from blender_manifest.toml ("" if it cannot be read)."""
+    try:
+        text = (Path(__file__).resolve().parents[3] / "blender_manifest.toml").read_text()
+    except OSError:
+        return ""
+    for line in text.splitlines():
+        s = line.strip()
+        if s.startswith("version") and "=" in s:
+            return s.split("=", 1)[1].strip().strip('"\'')
+    return ""
+
+
+@dataclass
+class PoseLibrary:
+    """What the controls of one character do, sampled at P poses."""
+    keys: list[str]                       # (C,) Control.key of each column
+    values: np.ndarray                    # (P, C) float32 control values
+    landmarks: np.ndarray                 # (P, 20, 3) float32 landmark vertex positions (NaN rows: no vertex)
+    region: np.ndarray                    # (P, V, 3) float16 face-region vertex positions
+    region_ids: np.ndarray                # (V,) int32 mesh vertex index of each region column
+    neutral: np.ndarray                   # (V, 3) float32 face-region positions at the neutral pose
+    landmark_ids: np.ndarray              # (20,) int32 vertex index per LANDMARK_NAMES entry (-1: none)
+    landmark_confidence: np.ndarray       # (20,) float32 in [0, 1]
+    thumbnails: np.ndarray | None = None  # (P', H, W, 3) uint8 renders
+    thumbnail_poses: np.ndarray | None = None   # (P',) int32 pose index of each thumbnail
+    metadata: dict = field(default_factory=dict)   # character_hash, mimic_version, created, object, ...
+
+    @property
+    def pose_count(self) -> int:
+        return int(self.values.shape[0])
+
+    @property
+    def character_hash(self) -> str:
+        return str(self.metadata.get("character_hash", ""))
+
+    def save(self, path: str | Path) -> Path:
+        """Write an .npz atomically (a temp file in the same folder, then ``os.replace``)."""
+        path = Path(path)
+        meta = {"format": LIBRARY_FORMAT, "version": LIBRARY_VERSION, **self.metadata}
+        arrays = {
+            "keys": np.array(self.keys, dtype=str),
+            "values": np.asarray(self.values, np.float32),
+            "landmarks": np.asarray(self.landmarks, np.float32),
+            "region": np.asarray(self.region, np.float16),
+            "region_ids": np.asarray(self.region_ids, np.int32),
+            "neutral": np.asarray(self.neutral, np.float32),
+            "landmark_ids": np.asarray(self.landmark_ids, np.int32),
+            "landmark_confidence": np.asarray(self.landmark_confidence, np.float32),
+            "metadata": np.array(json.dumps(meta)),
+        }
+        if self.thumbnails is not None:
+            arrays["thumbnails"] = np.asarray(self.thumbnails, np.uint8)
+            arrays["thumbnail_poses"] = np.asarray(self.thumbnail_poses, np.int32)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.npz", dir=path.parent)
+        except OSError as exc:
+            raise OutputError(f"cannot write the pose library to {path.parent} ({exc})") from None
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, path)
+        except BaseException:
+            try:
+                os.unlink(tmp)
+            except OSError:
+                pass
+            raise
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "PoseLibrary":
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                meta = json.loads(str(z["metadata"]))
+                if meta.get("format") != LIBRARY_FORMAT:
+                    raise InputError(f"{path} is not a Mimic pose library")
+                thumbs = z["thumbnails"] if "thumbnails" in z.files else None
+                return cls(keys=[str(k) for k in z["keys"]], values=z["values"], landmarks=z["landmarks"],
+                           region=z["region"], region_ids=z["region_ids"], neutral=z["neutral"],
+                           landmark_ids=z["landmark_ids"], landmark_confidence=z["landmark_confidence"],
+                           thumbnails=thumbs,
+                           thumbnail_poses=z["thumbnail_poses"] if thumbs is not None else None,
+                           metadata={k: v for k, v in meta.items() if k not in ("format", "version")})
+        except FileNotFoundError:
+            raise InputError(f"pose library not found: {path}") from None
+        except (OSError, ValueError, KeyError, json.JSONDecodeError) as exc:
+            raise InputError(f"{path} is not a readable pose library ({exc})") from None
+
+
+def new_metadata(hash: str, **extra) -> dict:
+    return {"character_hash": hash, "mimic_version": mimic_version(),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **extra}
+
+
+# ----------------------------------------------------------------------------------------------
+# character landmark files
+
+def validate_landmarks(vertices: dict, vertex_count: int, where: str = "landmarks") -> dict[str, int]:
+    """Check {name: vertex index}: known names, integer indices in [0, vertex_count)."""
+    if not isinstance(vertices, dict):
+        raise InputError(f"{where}: 'vertices' must be an object {{name: vertex index}}")
+    out: dict[str, int] = {}
+    for name, index in vertices.items():
+        if name not in MEDIAPIPE_INDEX:
+            raise InputError(f"{where}: unknown landmark name '{name}' (known: {', '.join(LANDMARK_NAMES)})")
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise InputError(f"{where}: landmark '{name}' must be an integer vertex index, not {index!r}")
+        if not 0 <= int(index) < int(vertex_count):
+            raise InputError(f"{where}: landmark '{name}' vertex {index} is out of range "
+                             f"(the mesh has {vertex_count} vertices)")
+        out[name] = int(index)
+    return out
+
+
+def load_landmarks(path: str | Path, vertex_count: int) -> dict[str, int]:
+    """Read a character landmark file ``{"format": "mimic-character-landmarks", "version": 1,
+    "vertices": {NAME: VERTEX_INDEX, ...}}`` (any subset of ``LANDMARK_NAMES``)."""
+    data = read_json(path, "character landmark file")
+    if not isinstance(data, dict) or data.get("format") != LANDMARKS_FORMAT:
+        raise InputError(f"{path} is not a character landmark file (expected \"format\": \"{LANDMARKS_FORMAT}\")")
+    if data.get("version") != LANDMARKS_VERSION:
+        raise InputError(f"{path}: unsupported landmark file version {data.get('version')!r} "
+                         f"(this Mimic reads version {LANDMARKS_VERSION})")
+    return validate_landmarks(data.get("vertices"), vertex_count, str(path))
+
+
+def save_landmarks(path: str | Path, vertices: dict[str, int], vertex_count: int | None = None) -> Path:
+    """Write a character landmark file (names in ``LANDMARK_NAMES`` order), atomically."""
+    path = Path(path)
+    if vertex_count is not None:
+        vertices = validate_landmarks(vertices, vertex_count, str(path))
+    ordered = {n: int(vertices[n]) for n in LANDMARK_NAMES if n in vertices}
+    text = json.dumps({"format": LANDMARKS_FORMAT, "version": LANDMARKS_VERSION, "vertices": ordered}, indent=1)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(path.name + ".tmp")
+        tmp.write_text(text + "\n")
+        os.replace(tmp, path)
+    except OSError as exc:
+        raise OutputError(f"cannot write the landmark file {path} ({exc})") from None
+    return path
+
+
+def landmark_array(vertices: dict[str, int]) -> np.ndarray:
+    """(20,) int32 vertex index per ``LANDMARK_NAMES`` entry, -1 where not given."""
+    return np.array([vertices.get(n, -1) for n in LANDMARK_NAMES], np.int32)

@@ -1,0 +1,171 @@
+"""The ``exprgen`` and ``cmlp`` retargeting methods (seed thesis ch. 6).
+
+``exprgen`` drives a character by what its controls *do*: built with the character's pose library
+(``library.PoseLibrary``, made by the Blender layer, ``operators/character_analysis.py``) it trains
+(or loads from the cache) an ``ExprgenModel`` and maps each frame's geometric features (and the
+estimator's coefficients) to the controls. ``cmlp`` drives a secondary character from a primary
+one's ExprGen values through a small per-pair network (``CmlpModel``). Both filter their outputs
+with the shared temporal filter; head / eye rotation is the shared path's.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import InputError
+from ...retarget.core import Method, Option, Solution, register
+from . import features as F
+from . import learn
+from . import model as M
+
+LOW_CONFIDENCE = 0.5
+
+
+def _bank():
+    try:
+        return learn.load_bank()
+    except FileNotFoundError:
+        raise InputError("the human expression bank models/trained/exprgen_human_bank.npz is missing "
+                         "(python training/build_exprgen_bank.py)") from None
+
+
+def _check_library(character, library) -> list:
+    if library is None:
+        raise InputError(f"'{character.name}': exprgen needs the character's pose library "
+                         f"(built by the Blender layer: api.prepare / cli.py character prepare)")
+    controls = []
+    for key in library.keys:
+        c = character.find(key)
+        if c is None:
+            raise InputError(f"the pose library of '{character.name}' is stale: control {key} no longer exists "
+                             f"(rebuild it: cli.py character prepare)")
+        controls.append(c)
+    missing = [n for n, i in zip(F.LANDMARKS, library.landmark_ids) if i < 0]
+    essential = {"eye_outer_left", "eye_outer_right", "nose_tip", "lip_upper", "lip_lower"}
+    if essential & set(missing):
+        raise InputError(f"'{character.name}': landmark vertices missing for {', '.join(sorted(essential & set(missing)))}"
+                         f" - give them with --landmarks {character.name}=FILE.json "
+                         f"(docs/character-landmarks.md)")
+    return controls
+
+
+def landmark_report(library) -> dict:
+    conf = {n: round(float(c), 3) for n, c, i in zip(F.LANDMARKS, library.landmark_confidence, library.landmark_ids)
+            if i >= 0}
+    low = [n for n, c in conf.items() if c < LOW_CONFIDENCE]
+    return {"landmark_confidence": conf, "landmarks_missing": [n for n, i in zip(F.LANDMARKS, library.landmark_ids)
+                                                               if i < 0],
+            "landmarks_unreliable": low}
+
+
+def human_features(source) -> tuple[np.ndarray, np.ndarray]:
+    """((N, F) features of a track relative to its own neutral, (N, 52) coefficients)."""
+    lm = source.landmarks()
+    coeffs = source.coefficients()
+    feats = F.geometric_features(F.human_points(lm))
+    if not np.isfinite(feats).all(1).any():
+        raise InputError(f"track {source.track.id} has no frame with measurable face landmarks")
+    neutral = F.track_neutral(feats, coeffs)
+    return F.relative(feats, neutral), coeffs
+
+
+@register
+class ExprgenMethod(Method):
+    """Learned human expression → controls, by what each control does to the face (any names)."""
+    name = "exprgen"
+    label = "ExprGen"
+    description = "Drive any controls by what they do to the face (learned from the character's pose library)"
+    needs_library = True
+    filter_outputs = True
+    options = (
+        Option("samples", "int", 1500, "random control mixtures in the pose library (besides each control alone)",
+               label="Library Mixtures", minimum=0, maximum=50000),
+        Option("use_coefficients", "bool", True, "feed the estimator's 52 coefficients to the regressor besides "
+               "the geometric features", label="Use Coefficients"),
+        Option("hidden", "int", 64, "hidden units of the regressor", label="Hidden Units", minimum=4, maximum=1024),
+        Option("retrain", "bool", False, "train again even when a valid model is cached", ui=False),
+    )
+
+    def __init__(self, character, settings, model: M.ExprgenModel, library, controls, report: dict):
+        super().__init__(character, settings)
+        self.model, self.library, self.controls, self.build_report = model, library, controls, report
+
+    @classmethod
+    def build(cls, character, settings=None, library=None, cache_dir=None, progress=None, **_):
+        settings = cls.settings(settings)
+        controls = _check_library(character, library)
+        bank = _bank()
+        space = M.character_space(library, controls, bank)
+        train_settings = {k: settings[k] for k in ("use_coefficients", "hidden")}
+        key = M.model_key(space, bank, train_settings)
+        path = Path(cache_dir) / f"{_safe(character.name)}-{key}.exprgen.npz" if cache_dir else None
+        model = None
+        if path is not None and path.exists() and not settings["retrain"]:
+            try:
+                model = M.ExprgenModel.load(path)
+            except InputError:
+                model = None
+        cached = model is not None
+        if model is None:
+            log = (lambda m: progress.message(m)) if progress is not None and hasattr(progress, "message") else None
+            model = M.train(space, bank, train_settings, log=log)
+            if path is not None:
+                model.save(path)
+        report = {"exprgen": {"model": str(path) if path else None, "cached": cached, **model.metrics,
+                              "controls": space.control_summary()}, **landmark_report(library)}
+        return cls(character, settings, model, library, controls, report)
+
+    def units(self, source) -> np.ndarray:
+        feats, coeffs = human_features(source)
+        u = self.model.predict_units(feats, coeffs if self.model.use_coefficients else None)
+        u[~np.isfinite(feats).all(1)] = np.nan
+        return u
+
+    def solve(self, source):
+        u = self.units(source)
+        values = self.model.space.values(np.nan_to_num(u))
+        values[~np.isfinite(u).all(1)] = np.nan
+        return Solution(list(self.controls), values, dict(self.build_report))
+
+
+@register
+class CmlpMethod(Method):
+    """A secondary character from a primary one's ExprGen values (thesis C-MLP)."""
+    name = "cmlp"
+    label = "C-MLP (from a primary)"
+    description = "Follow a primary character driven by ExprGen, through a small network learned per pair"
+    needs_library = True
+    filter_outputs = True
+    options = ()
+
+    def __init__(self, character, settings, model: M.CmlpModel, primary: ExprgenMethod, controls, report):
+        super().__init__(character, settings)
+        self.model, self.primary, self.controls, self.build_report = model, primary, controls, report
+
+    @classmethod
+    def build(cls, character, settings=None, library=None, primary=None, cache_dir=None, progress=None, **_):
+        settings = cls.settings(settings)
+        if not isinstance(primary, ExprgenMethod):
+            raise InputError(f"'{character.name}': C-MLP follows a primary character driven by ExprGen; "
+                             f"give one (cli.py retarget --target PRIMARY --method exprgen --secondary "
+                             f"{character.name})")
+        controls = _check_library(character, library)
+        bank = _bank()
+        space = M.character_space(library, controls, bank)
+        log = (lambda m: progress.message(m)) if progress is not None and hasattr(progress, "message") else None
+        model = M.train_cmlp(primary.model.space, space, bank, log=log)
+        report = {"cmlp": {"primary": primary.character.name, **model.metrics,
+                           "controls": space.control_summary()}, **landmark_report(library)}
+        return cls(character, settings, model, primary, controls, report)
+
+    def solve(self, source):
+        u_primary = self.primary.units(source)
+        u = self.model.predict_units(u_primary)
+        values = self.model.secondary.values(u)
+        values[~np.isfinite(u_primary).all(1)] = np.nan
+        return Solution(list(self.controls), values, dict(self.build_report))
+
+
+def _safe(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_." else "_" for ch in name)[:60] or "character"
