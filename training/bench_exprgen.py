@@ -1,0 +1,292 @@
+"""ExprGen / C-MLP benchmark (issue 9 gates): ``python cli.py bench-exprgen``.
+
+For each shared character (ICT head, VALID head, a Jeeliz animal) and each real clip (obama,
+the hamilton clip; main track, the default ``mediapipe`` estimator):
+
+- **arkit, original names**: the character as shipped, driven by name matching;
+- **exprgen, name-blind**: every shape key renamed to a meaningless name in shuffled order
+  (``k07``, ``k31``, ...), then driven by ExprGen (pose library + training from scratch in a fresh
+  cache folder, timed);
+- **cmlp**: the name-blind ICT head as primary, the animal as secondary.
+
+Each run's per-frame control values (at the clip's frame times, after the shared filter) are put
+on the character's mesh (evaluated through the depsgraph) and the landmark vertices give the same
+geometric signals as the human's landmarks (``addon/methods/exprgen/features.py``: mouth opening,
+each eyelid's opening, each lip corner's height, each brow's height, relative to the neutral).
+Scored: Pearson r per signal between the human's and the character's signal over the frames with
+a face; eye signals only where the clip has blinks (the human's eyelid opening drops below half
+its neutral opening); "sides": the actor's left signal correlates with the character's left at
+least as well as with its right. The character's landmark vertices for measuring are the
+automatic ones of the original character (the same for every method). Timing: prepare + train
+wall time per character, and inference per frame per character (the model's prediction; the
+feature extraction per track is listed apart, since it is shared by every character).
+
+Writes docs/benchmarks.md between ``<!-- exprgen -->`` markers and the raw figures to
+``.cache/bench/exprgen.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+import _package  # noqa: E402
+
+_package.ensure()
+
+from mimic.addon.dev.benchmark import write_section  # noqa: E402
+from mimic.addon.methods.exprgen import features as F  # noqa: E402
+from mimic.addon.retarget import core  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "data"
+CHARACTERS = (("ict_head", "ict_head.blend"), ("valid_asian_f1_head", "valid_asian_f1_head.blend"),
+              ("lapin", "lapin.blend"))
+SECONDARY = "lapin"
+CLIPS = ("obama.mp4", "short_hamilton_clip.mp4")
+SIGNALS = ("mouth_opening", "eyelid_opening_left", "eyelid_opening_right", "lip_corner_height_left",
+           "lip_corner_height_right", "brow_height_left", "brow_height_right")
+EYES = ("eyelid_opening_left", "eyelid_opening_right")
+PAIRS = (("eyelid_opening_left", "eyelid_opening_right"), ("lip_corner_height_left", "lip_corner_height_right"),
+         ("brow_height_left", "brow_height_right"))
+
+
+def pearson(a: np.ndarray, b: np.ndarray) -> float:
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or np.std(a[ok]) < 1e-9 or np.std(b[ok]) < 1e-9:
+        return float("nan")
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
+
+
+def human_signals(tracks) -> tuple[dict, dict]:
+    """Per signal the human's per-frame series (relative to the track's neutral) and clip facts."""
+    track = tracks.main_track()
+    channels, present = core.source_values(tracks, track)
+    src = core.Source(tracks, track, channels, present)
+    pts = F.human_points(src.landmarks())
+    feats = F.geometric_features(pts)
+    neutral = F.track_neutral(feats, src.coefficients())
+    rel = F.relative(feats, neutral)
+    series = {s: rel[:, F.F_INDEX[s]].astype(np.float64) for s in SIGNALS}
+    blinks = {}
+    for eye in EYES:
+        opening = neutral[F.F_INDEX[eye]]
+        blinks[eye] = bool(np.nanmin(rel[:, F.F_INDEX[eye]]) < -0.5 * opening)
+    return series, {"frames": int(present.sum()), "blinks": blinks, "track": track.id}
+
+
+def character_signals(obj, controls, values: np.ndarray, landmark_ids: np.ndarray) -> dict:
+    """The same signals on the character's evaluated mesh for per-frame control values."""
+    from mimic.operators.character_analysis import evaluate_poses
+    n = len(values)
+    ok = np.isfinite(values).all(1)
+    from mimic.addon.methods.exprgen.library import neutral_values
+    neutral = neutral_values(controls)[None].astype(np.float64)
+    rows = np.concatenate([neutral, values[ok]]) if ok.any() else neutral
+    pos = evaluate_poses(obj, controls, rows.astype(np.float32), landmark_ids)
+    feats = F.geometric_features(F.character_points(pos))
+    rel = F.relative(feats[1:], feats[0])
+    out = np.full((n, feats.shape[1]), np.nan)
+    out[ok] = rel
+    return {s: out[:, F.F_INDEX[s]] for s in SIGNALS}
+
+
+def score(human: dict, char: dict, facts: dict) -> dict:
+    r = {s: pearson(human[s], char[s]) for s in SIGNALS}
+    used = [s for s in SIGNALS if s not in EYES or facts["blinks"][s]]
+    sides = {}
+    for left, right in PAIRS:
+        if left in EYES and not (facts["blinks"][left] or facts["blinks"][right]):
+            continue
+        same = np.nanmean([pearson(human[left], char[left]), pearson(human[right], char[right])])
+        cross = np.nanmean([pearson(human[left], char[right]), pearson(human[right], char[left])])
+        sides[left.rsplit("_", 1)[0]] = {"same": float(same), "cross": float(cross), "swapped": bool(cross > same + 0.05)}
+    return {"r": r, "mean_r": float(np.nanmean([r[s] for s in used])), "signals_used": used, "sides": sides}
+
+
+def _clip_values(method, tracks, options) -> tuple[list, np.ndarray]:
+    sol = core.solve_track(method, tracks, tracks.main_track(), options)
+    keep = [j for j, c in enumerate(sol.controls) if c.kind == "shape_key"]
+    return [sol.controls[j] for j in keep], sol.values[:, keep].astype(np.float64)
+
+
+def name_blind(obj, seed: int = 0) -> dict:
+    """Rename every shape key (Basis excepted) to a meaningless name in shuffled order; {new: old}."""
+    blocks = [kb for kb in obj.data.shape_keys.key_blocks if kb != obj.data.shape_keys.reference_key]
+    rng = np.random.default_rng(seed)
+    numbers = rng.permutation(len(blocks) * 3)[:len(blocks)]
+    mapping = {}
+    for kb, k in zip(blocks, numbers):
+        old = kb.name
+        kb.name = f"k{k:02d}"
+        mapping[kb.name] = old
+    return mapping
+
+
+def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTERS, samples: int | None = None,
+        log=print) -> dict:
+    import bpy
+
+    from mimic.operators import api
+    from mimic.operators.character_analysis import auto_landmarks
+    from mimic.operators.scene_data import describe
+
+    options = core.RetargetOptions()                     # the defaults: One Euro filter
+    opts = {"samples": samples} if samples else {}
+    tracks = {}
+    human = {}
+    for clip in clips:
+        t0 = time.perf_counter()
+        tracks[clip] = api.track(media / clip)
+        human[clip] = human_signals(tracks[clip])
+        log(f"{clip}: tracked in {time.perf_counter() - t0:.1f} s, blinks {human[clip][1]['blinks']}")
+    out = {"clips": {c: human[c][1] for c in clips}, "characters": {}, "cmlp": {}}
+    built = {}
+    for name, blend in chars:
+        bpy.ops.wm.open_mainfile(filepath=str(characters / blend))
+        obj = next(o for o in bpy.data.objects if o.type == "MESH" and o.data.shape_keys is not None)
+        ids = auto_landmarks(obj).ids()
+        res = {"keys": len(obj.data.shape_keys.key_blocks) - 1, "arkit": {}, "exprgen": {}}
+        character = describe(obj)
+        arkit = api.build_method(obj, character, "arkit")
+        for clip in clips:
+            controls, values = _clip_values(arkit, tracks[clip], options)
+            res["arkit"][clip] = score(human[clip][0], character_signals(obj, controls, values, ids), human[clip][1])
+        mapping = name_blind(obj)
+        character = describe(obj)
+        folder = cache / name
+        shutil.rmtree(folder, ignore_errors=True)
+        t0 = time.perf_counter()
+        method = api.build_method(obj, character, "exprgen", opts, cache_dir=folder)
+        res["prepare_train_s"] = time.perf_counter() - t0
+        res["train"] = {k: v for k, v in method.build_report["exprgen"].items() if k != "controls"}
+        res["controls"] = {k.split(":", 1)[1] + f" ({mapping[k.split(':', 1)[1]]})": v
+                           for k, v in method.build_report["exprgen"]["controls"].items()}
+        for clip in clips:
+            controls, values = _clip_values(method, tracks[clip], options)
+            res["exprgen"][clip] = score(human[clip][0], character_signals(obj, controls, values, ids),
+                                         human[clip][1])
+        # inference: the model's prediction per frame (features per track are shared by every character)
+        track = tracks[clips[-1]].main_track()
+        channels, present = core.source_values(tracks[clips[-1]], track)
+        src = core.Source(tracks[clips[-1]], track, channels, present)
+        t0 = time.perf_counter()
+        feats, coeffs = __import__("mimic.addon.methods.exprgen.method", fromlist=["x"]).human_features(src)
+        t_feat = time.perf_counter() - t0
+        reps = 20
+        t0 = time.perf_counter()
+        for _ in range(reps):
+            method.model.predict(feats, coeffs)
+        res["inference_ms_per_frame"] = (time.perf_counter() - t0) / reps / len(feats) * 1e3
+        res["features_ms_per_frame"] = t_feat / len(feats) * 1e3
+        out["characters"][name] = res
+        built[name] = (method, blend, ids)
+        log(f"{name}: prepare + train {res['prepare_train_s']:.1f} s; mean r arkit "
+            f"{[round(res['arkit'][c]['mean_r'], 3) for c in clips]} exprgen "
+            f"{[round(res['exprgen'][c]['mean_r'], 3) for c in clips]}")
+    # C-MLP: the name-blind ICT head -> the animal (its own file reopened: primary data stay in the model)
+    if "ict_head" in built and SECONDARY in built:
+        primary = built["ict_head"][0]
+        _, blend, ids = built[SECONDARY]
+        bpy.ops.wm.open_mainfile(filepath=str(characters / blend))
+        obj = next(o for o in bpy.data.objects if o.type == "MESH" and o.data.shape_keys is not None)
+        name_blind(obj)
+        character = describe(obj)
+        t0 = time.perf_counter()
+        sec = api.build_method(obj, character, "cmlp", cache_dir=cache / "cmlp", primary=primary)
+        res = {"train_s": time.perf_counter() - t0, "train": {k: v for k, v in sec.build_report["cmlp"].items()
+                                                               if k != "controls"}}
+        for clip in clips:
+            controls, values = _clip_values(sec, tracks[clip], core.RetargetOptions(method="cmlp"))
+            res[clip] = score(human[clip][0], character_signals(obj, controls, values, ids), human[clip][1])
+        out["cmlp"] = {"primary": "ict_head", "secondary": SECONDARY, **res}
+    return out
+
+
+def _f(x, nd=3) -> str:
+    return "–" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def report(r: dict) -> str:
+    clips = list(r["clips"])
+    lines = ["<!-- exprgen -->", "## ExprGen and C-MLP on name-blind characters (`python cli.py bench-exprgen`)", "",
+             "Per clip (main track, `mediapipe` estimator, default One Euro filter) the Pearson r between the "
+             "human's geometric signal and the same signal measured on the character's evaluated mesh. "
+             "*arkit*: original names; *exprgen*: every shape key renamed `k07`, `k31`, ... in shuffled order. "
+             "Eye signals count only where the clip has blinks. Gates (issue 9): mouth r ≥ 0.8, eyes r ≥ 0.7 "
+             "where the clip blinks, sides never swapped, exprgen mean r ≥ arkit mean r per character; "
+             "C-MLP r ≥ 0.7 and within 0.1 of exprgen on the animal; prepare + train ≤ 3 min (11 keys), "
+             "≤ 10 min (65 keys); inference ≤ 0.2 ms per frame per character.", ""]
+    for c in clips:
+        f = r["clips"][c]
+        lines.append(f"- {c}: {f['frames']} frames with the face; blinks: left {f['blinks']['eyelid_opening_left']}, "
+                     f"right {f['blinks']['eyelid_opening_right']}")
+    lines += ["", "| character | keys | clip | method | mouth | eye L | eye R | corner L | corner R | brow L | brow R "
+              "| mean r | sides |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, res in r["characters"].items():
+        for c in clips:
+            for m in ("arkit", "exprgen"):
+                s = res[m][c]
+                sw = "swapped: " + ", ".join(k for k, v in s["sides"].items() if v["swapped"]) \
+                    if any(v["swapped"] for v in s["sides"].values()) else "ok"
+                lines.append(f"| {name} | {res['keys']} | {c} | {m} | " + " | ".join(_f(s['r'][x]) for x in SIGNALS)
+                             + f" | **{_f(s['mean_r'])}** | {sw} |")
+    if r.get("cmlp"):
+        cm = r["cmlp"]
+        for c in clips:
+            s = cm[c]
+            lines.append(f"| {cm['secondary']} ← {cm['primary']} | – | {c} | cmlp | "
+                         + " | ".join(_f(s['r'][x]) for x in SIGNALS) + f" | **{_f(s['mean_r'])}** | – |")
+    lines += ["", "| character | keys | prepare + train (s) | inference ms / frame | features ms / frame (per track) "
+              "| library poses | fit rms (range) |", "|---|---|---|---|---|---|---|"]
+    for name, res in r["characters"].items():
+        t = res["train"]
+        lines.append(f"| {name} | {res['keys']} | {res['prepare_train_s']:.1f} | {res['inference_ms_per_frame']:.4f} | "
+                     f"{res['features_ms_per_frame']:.4f} | {t['library_poses']} | {_f(t['regression_rms_units'])} |")
+    if r.get("cmlp"):
+        lines.append(f"\nC-MLP ({r['cmlp']['secondary']} ← {r['cmlp']['primary']}): trained in "
+                     f"{r['cmlp']['train_s']:.1f} s on {r['cmlp']['train']['pairs']} pose pairs, "
+                     f"{r['cmlp']['train']['hidden']} hidden units.")
+    lines += ["", "What each name-blind control was found to do (first character, from its forward model):", ""]
+    first = next(iter(r["characters"].values()), None)
+    if first:
+        for k, v in list(first["controls"].items())[:12]:
+            lines.append(f"- `{k}`: {v}")
+    lines += ["", "<!-- /exprgen -->"]
+    return "\n".join(lines)
+
+
+def main(args=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--media", default=str(SHARED / "media"))
+    p.add_argument("--characters", default=str(SHARED / "characters"))
+    p.add_argument("--cache", default=str(ROOT / ".cache" / "bench" / "exprgen_cache"))
+    p.add_argument("--samples", type=int, default=None, help="library mixtures (default: the method's)")
+    p.add_argument("--write", default=str(ROOT / "docs" / "benchmarks.md"))
+    a = p.parse_args(args) if not isinstance(args, argparse.Namespace) else args
+    from mimic.addon.errors import InputError
+    for d in (Path(a.media), Path(a.characters)):
+        if not d.is_dir():
+            raise InputError(f"{d} not found: the shared media and characters are needed")
+    r = run(Path(a.media), Path(a.characters), Path(a.cache), samples=a.samples,
+            log=lambda m: print(m, file=sys.stderr))
+    out = ROOT / ".cache" / "bench" / "exprgen.json"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(r, indent=1, default=float))
+    section = report(r)
+    print(section)
+    write_section(Path(a.write), section, tag="exprgen")
+    print(f"wrote {a.write}", file=sys.stderr)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
