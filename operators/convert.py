@@ -96,7 +96,10 @@ def retarget_options(settings, start_frame: int, frame_offset: float | None = No
     from .properties import method_settings
     method = item.method if item is not None else "arkit"
     own = method_settings(item) if item is not None else {}
+    strength = float(getattr(settings, "filter_strength", 1.0))
+    fparams = {"strength": strength} if settings.filter != "none" and abs(strength - 1.0) > 1e-6 else {}
     return RetargetOptions(method=method, calibrate=calibration(settings), filter=settings.filter,
+                           filter_params=fparams,
                            expressiveness=expressiveness(settings), method_options=own,
                            frame_offset=float(settings.frame_offset if frame_offset is None else frame_offset),
                            start_frame=int(start_frame))

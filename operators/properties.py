@@ -188,6 +188,9 @@ class MIMIC_PG_settings(PropertyGroup):
     jaw: FloatProperty(name="Jaw", default=1.0, min=0.0, max=2.0, description="Jaw expressiveness")
     filter: EnumProperty(name="Filter", items=FILTER_ITEMS, default="oneeuro",
                          description="Temporal filter against tracking jitter")
+    filter_strength: FloatProperty(name="Strength", default=1.0, min=0.0, soft_max=3.0,
+                                   description="How much the filter smooths (1: default, keeps speech peaks "
+                                               "within 5 %; higher: steadier; 0: unfiltered)")
     frame_offset: IntProperty(name="Frame Offset", default=0,
                               description="Scene frames added to every key (0: the clip starts at the scene start)")
     use_reduce: BoolProperty(name="Reduce Keys", default=False,

@@ -196,6 +196,9 @@ class MIMIC_PT_filter(_MimicPanel, Panel):
         s = context.scene.mimic
         layout = _property_split(self.layout)
         layout.prop(s, "filter")
+        row = layout.row()
+        row.enabled = s.filter != "none"
+        row.prop(s, "filter_strength", slider=True)
         _switched(layout, s, "use_reduce", "Reduce Keys").prop(s, "reduce_tolerance")
 
 

@@ -26,6 +26,7 @@ import csv
 import math
 import os
 import re
+import warnings
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
@@ -41,7 +42,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "BLENDSHAPE_COUNT", "HEADER", "LiveLinkTake", "write_csv", "read_csv",
-    "format_timecode", "parse_timecode", "infer_fps",
+    "format_timecode", "parse_timecode", "infer_fps", "timecode_seconds", "is_drop_frame", "LiveLinkWarning",
 ]
 
 BLENDSHAPE_COUNT = 61  # the value Live Link Face writes: 52 blendshapes + 9 rotations
@@ -54,6 +55,10 @@ _STANDARD_RATES: tuple[float, ...] = (
 )
 _SNAP_TOLERANCE = 0.005
 _TIMECODE_RE = re.compile(r"^\s*(\d+):(\d{1,2}):(\d{1,2})[:;.](\d+)(?:\.(\d+))?\s*$")
+
+
+class LiveLinkWarning(UserWarning):
+    """Rows of a Live Link CSV that were dropped (the same timecode twice)."""
 
 
 @dataclass
@@ -73,6 +78,10 @@ class LiveLinkTake:
     right_eye: np.ndarray
     present: np.ndarray
     timecodes: list[str] = field(default_factory=list)
+    start_timecode: str = ""                 # the first row's Timecode ("" when unknown)
+    start_seconds: float | None = None       # its time of day in seconds (drop-frame honoured)
+    dropped_rows: int = 0                    # rows dropped because another row had the same timecode
+    drop_frame: bool = False                 # the timecodes are drop-frame (HH:MM:SS;FF, 29.97 / 59.94)
 
     @property
     def frame_count(self) -> int:
@@ -167,6 +176,30 @@ def infer_fps(timecodes: Sequence[str]) -> float | None:
     return round(measured, 3)
 
 
+def is_drop_frame(text: str) -> bool:
+    """``HH:MM:SS;FF`` (a semicolon before the frames): SMPTE drop-frame timecode."""
+    return bool(re.match(r"^\s*\d+:\d{1,2}:\d{1,2};\d", str(text)))
+
+
+def timecode_seconds(text: str, rate: float | None = None) -> float:
+    """Time of day in seconds of ``HH:MM:SS:FF[.mmm]`` at a timecode rate ``rate`` (FF per second;
+    default 30), or of drop-frame ``HH:MM:SS;FF`` (29.97 or 59.94: labels 00 and 01 (00-03 at 59.94)
+    are skipped at each minute but every tenth, so the label runs with the real clock).
+    Raises ``InputError`` when ``text`` is not a timecode."""
+    parsed = parse_timecode(str(text))
+    if parsed is None:
+        raise InputError(f"'{text}' is not a timecode (HH:MM:SS:FF, or HH:MM:SS;FF for drop-frame)")
+    whole, frames = parsed
+    if is_drop_frame(str(text)):
+        nominal = 60 if (rate and rate > 40) or frames >= 30 else 30
+        drop = 2 * nominal // 30
+        minutes = whole // 60
+        label = whole * nominal + frames - drop * (minutes - minutes // 10)
+        return float(label * 1001 / (nominal * 1000))
+    r = float(_timecode_rate(_as_fraction(rate))) if rate else 30.0
+    return whole + frames / r
+
+
 def _check_rows(name: str, arr, n: int, width: int | None) -> np.ndarray | None:
     if arr is None:
         return None
@@ -249,7 +282,11 @@ def read_csv(path: str | os.PathLike, fps: float | None = None) -> LiveLinkTake:
         raise InputError(f"'{path}' is not a file")
     try:
         with open(path, "r", encoding="utf-8-sig", newline="") as fh:
-            rows = list(csv.reader(fh))
+            text = fh.read()
+        first = next((line for line in text.splitlines() if line.strip()), "")
+        # a spreadsheet's export in a decimal-comma locale: ';' between cells, ',' in numbers
+        semicolon = first.count(";") > first.count(",")
+        rows = list(csv.reader(text.splitlines(), delimiter=";" if semicolon else ","))
     except UnicodeDecodeError:
         raise InputError(f"'{path}' is not a Live Link Face CSV: it is not a text file") from None
     except (OSError, csv.Error) as exc:
@@ -262,6 +299,11 @@ def read_csv(path: str | os.PathLike, fps: float | None = None) -> LiveLinkTake:
     for k, name in enumerate(rows[header_at]):
         columns.setdefault(name.strip().lower(), k)
     if "timecode" not in columns:
+        other = ";" if not semicolon and first.count(";") else "\t" if "\t" in first else ""
+        if other:
+            raise InputError(f"'{path}' is not a Live Link Face CSV: its cells are separated by "
+                             f"{'tabs' if other == chr(9) else repr(other)}, not commas, and it has no "
+                             f"Timecode column")
         raise InputError(f"'{path}' is not a Live Link Face CSV: it has no Timecode column")
     shape_cols = [columns.get(n.lower()) for n in LIVE_LINK_52]
     if all(c is None for c in shape_cols):
@@ -289,7 +331,7 @@ def read_csv(path: str | os.PathLike, fps: float | None = None) -> LiveLinkTake:
 
     def number(text: str, line: int, col: int) -> float:
         try:
-            return float(text)
+            return float(text.replace(",", ".") if semicolon else text)
         except ValueError:
             raise InputError(f"Live Link CSV '{path}', line {line}, column '{headers[col]}': "
                              f"{text!r} is not a number") from None
@@ -305,17 +347,71 @@ def read_csv(path: str | os.PathLike, fps: float | None = None) -> LiveLinkTake:
                     seen = True
         present[i] = seen
 
+    drop_frame = any(is_drop_frame(t) for t in timecodes)
     if fps is None:
         inferred = infer_fps(timecodes)
         if inferred is None:
             raise InputError(f"Cannot tell the frame rate of '{path}' from its Timecode column "
                              f"(first value {timecodes[0]!r}); give the frame rate explicitly")
         rate = float(inferred)
+        if drop_frame:              # FF counts 30 (60) labels a second but the clock runs at 29.97 (59.94)
+            rate = 59.94 if rate > 40 else 29.97
     else:
         rate = float(fps)
-    return LiveLinkTake(
+    take = LiveLinkTake(
         fps=rate, coefficients=coeffs, head=pose[:, 0:3].copy(), left_eye=pose[:, 3:6].copy(),
-        right_eye=pose[:, 6:9].copy(), present=present, timecodes=timecodes)
+        right_eye=pose[:, 6:9].copy(), present=present, timecodes=timecodes, drop_frame=drop_frame)
+    return _place_by_timecode(take, path)
+
+
+def _place_by_timecode(take: LiveLinkTake, path) -> LiveLinkTake:
+    """Rows moved to the frames their timecodes say, at the take's rate: missing rows become frames
+    without a face, a row stamped like an earlier one is dropped (warning); rows keep their file order
+    when any timecode cannot be read. Sets the start timecode."""
+    tcs = take.timecodes
+    if not tcs or any(parse_timecode(t) is None for t in tcs):
+        return take
+    label_rate = None
+    if not take.drop_frame:        # the timecode's own FF rate
+        parsed = [parse_timecode(t) for t in tcs]
+        max_ff = max(int(f) for _, f in parsed)
+        label_rate = float(_timecode_rate(_as_fraction(take.fps)))
+        if len({w for w, _ in parsed}) > 1 or max_ff >= label_rate:
+            label_rate = float(max_ff + 1)     # FF ran through a second: 0..R-1 (as infer_fps)
+    secs = np.array([timecode_seconds(t, label_rate) for t in tcs], np.float64)
+    secs += np.concatenate([[0.0], np.cumsum(np.diff(secs) < -43200.0) * 86400.0])   # past midnight
+    index = np.round((secs - secs[0]) * take.fps).astype(np.int64)
+    take.start_timecode, take.start_seconds = tcs[0].strip(), float(secs[0])
+    if (index < 0).any():
+        bad = int(np.flatnonzero(index < 0)[0])
+        raise InputError(f"Live Link CSV '{path}': row {bad + 1} (Timecode {tcs[bad]!r}) is earlier than the "
+                         f"first row ({tcs[0]!r}); the rows are not in time order")
+    if np.array_equal(index, np.arange(len(index))):
+        return take
+    n = int(index.max()) + 1
+    if n > 20 * len(index) + 1000:
+        raise InputError(f"Live Link CSV '{path}': its timecodes span {n} frames for {len(index)} rows "
+                         f"(from {tcs[0]!r} to {tcs[-1]!r}); check the Timecode column or the frame rate")
+    first = np.zeros(len(index), bool)
+    _, keep_at = np.unique(index, return_index=True)
+    first[keep_at] = True
+    dropped = int((~first).sum())
+    if dropped:
+        warnings.warn(f"Live Link CSV '{path}': {dropped} row(s) repeat an earlier row's timecode and were "
+                      f"dropped (first: {tcs[int(np.flatnonzero(~first)[0])]!r})", LiveLinkWarning, stacklevel=3)
+
+    def place(a, fill):
+        out = np.full((n, *a.shape[1:]), fill, a.dtype)
+        out[index[first]] = a[first]
+        return out
+
+    labels = [""] * n
+    for k in np.flatnonzero(first):
+        labels[index[k]] = tcs[k]
+    return LiveLinkTake(fps=take.fps, coefficients=place(take.coefficients, np.nan), head=place(take.head, np.nan),
+                        left_eye=place(take.left_eye, np.nan), right_eye=place(take.right_eye, np.nan),
+                        present=place(take.present, False), timecodes=labels, start_timecode=take.start_timecode,
+                        start_seconds=take.start_seconds, dropped_rows=dropped, drop_frame=take.drop_frame)
 
 
 def write_track_csv(path: str | os.PathLike, fps: float, dense: dict) -> None:
@@ -342,8 +438,11 @@ def take_to_tracks(take: LiveLinkTake, source: str) -> "Tracks":
                   np.zeros((k, 0, 3), np.float32), take.head[frames].astype(np.float32),
                   np.full((k, 3), np.nan, np.float32), gaze.astype(np.float32),
                   take.coefficients[frames].astype(np.float32))
-    return Tracks(str(source), "livelink", float(take.fps), 0, 0, take.frame_count, take.frame_count,
-                  take.times, [], 0, "livelink", [track] if k else [])
+    tracks = Tracks(str(source), "livelink", float(take.fps), 0, 0, take.frame_count, take.frame_count,
+                    take.times, [], 0, "livelink", [track] if k else [])
+    tracks.start_time = take.start_seconds
+    tracks.start_timecode = take.start_timecode
+    return tracks
 
 
 def read_tracks(path: str | os.PathLike, fps: float | None = None) -> "Tracks":

@@ -54,6 +54,9 @@ class Tracks:
     detector_frames: int = 0   # frames on which the face detector ran
     estimator: str = ""
     tracks: list[Track] = field(default_factory=list)
+    # time of day (seconds) of frame 0 and its timecode, when the source has one (Live Link CSV)
+    start_time: float | None = None
+    start_timecode: str = ""
 
     def track(self, track_id: int) -> Track:
         for t in self.tracks:

@@ -17,24 +17,28 @@ cutoff rises with speed (``cutoff = min_cutoff + beta * |dx/dt|``), vectorised o
 density ``process_noise``, measurement standard deviation ``measurement_noise``) followed by a
 Rauch–Tung–Striebel backward pass: an offline smoother with no lag.
 
-Defaults were tuned on ../shared/data/media/obama.mp4 (55 frames, 25 fps, tracked once with
-``track_video``; the 51 coefficient channels that are not all NaN) and checked on
-short_hamilton_clip.mp4 (main track, 91 frames, 29.97 fps). Jitter = mean |second difference|,
-lag = cross-correlation peak of filtered vs raw (parabolic sub-frame, variance-weighted):
+Defaults (issue 12): both passes of the One Euro filter run forward then backward over the whole clip
+(``zero_lag``; offline bakes need no causal filter), per region (``channel_class``: mouth fast, brows
+and head steadier, blinks light), and prominent extrema (``peak_prominence``: a sample that is the
+max / min of 3 frames each side and stands that far above / below both sides, e.g. a sung syllable's
+jaw peak) keep their tracked value, the frames beside them half way. ``strength`` (and
+``mouth_strength``, ``brow_strength``, ``eye_strength``, ``blink_strength``, ``pose_strength``;
+``parse_strength`` reads "1.5" or "mouth=0.5,brows=2") divides the cutoffs (Kalman: multiplies the
+measurement noise) and multiplies the prominence; 0 leaves those channels unfiltered.
 
-    clip / channels          method    jitter reduction   lag (frames)
-    obama coefficients       oneeuro   51 %              0.40
-                             kalman    52 %              0.01
-    obama head rotation      oneeuro   46 %              0.18
-                             kalman    55 %              0.00
-    hamilton coefficients    oneeuro   58 %              0.43
-                             kalman    67 %              0.00
+Measured with ``benchmark`` (jitter = mean |second difference|; lag = cross-correlation peak; jaw
+peaks = min over ``peaks(jawOpen)`` of the filtered max within a frame / the raw peak), main tracks of
+../shared/data/media, tracked with ``track_video``:
 
-On a steady ramp of speed s the One Euro lag is fs / (2 pi (min_cutoff + beta s)) frames, so
-``min_cutoff`` = 4 Hz bounds it by 0.995 frame at 25 fps whatever the speed (40 ms at any fps).
-Blink defaults keep >= 93 % of the depth of synthetic 1–3-frame blinks (One Euro; Kalman >= 97 %);
-the obama blinks keep 98 % (Kalman 99.7 %). ``benchmark`` regenerates the table (this module's ``__main__``
-block runs it on a tracks file given as its argument).
+    clip (coefficients)         filter                    jitter reduction  lag (frames)  jaw peaks kept
+    short_hamilton_clip, 91 f   one-pass One Euro (old)   58 %              0.43          71 %
+                                default (zero-lag)        57 %              0.01          100 %
+                                kalman (RTS, default)     49 %              0.01          100 %
+    obama, 55 f                 one-pass One Euro (old)   51 %              0.39          91 %
+                                default (zero-lag)        61 %              0.04          100 %
+    head rotation: hamilton 84 % (old 57 %), obama 71 % (old 47 %) jitter reduction, lag 0.02 frame.
+
+``tests/retarget/test_filters.py::test_hamilton_jaw_peaks_kept_and_jitter_removed`` checks it.
 """
 from __future__ import annotations
 
@@ -46,33 +50,55 @@ from ..errors import InputError
 
 FILTERS = ("oneeuro", "kalman", "none")
 
+# Regions (``channel_class``) the strength can be set for, and the CLI / sidebar names of them.
+REGIONS = {"mouth": "mouth", "brows": "brow", "eyes": "eye", "blink": "blink", "head": "pose"}
+
 ONEEURO_DEFAULTS = {
-    "min_cutoff": 4.0,        # Hz at rest: >= 25 / (2 pi) keeps the lag on any ramp <= 1 frame at 25 fps
+    "min_cutoff": 2.0,        # Hz at rest (each of the two passes)
     "beta": 1.0,              # Hz of extra cutoff per unit/s of speed
     "d_cutoff": 1.0,          # Hz: cutoff of the speed estimate (the paper's value)
+    "zero_lag": 1.0,          # 1: forward-backward (offline bakes, no lag); 0: one causal pass
+    "peak_prominence": 0.10,  # extrema standing this far above / below both sides are kept (0: off)
+    "strength": 1.0,          # > 1 smooths more (cutoffs / strength, prominence * strength); 0: no filter
     "blink_min_cutoff": 12.0,
     "blink_beta": 10.0,
-    "pose_min_cutoff": 4.0,   # radians: same lag bound
+    "brow_min_cutoff": 1.5,   # brows steadier than the mouth
+    "brow_peak_prominence": 0.15,
+    "pose_min_cutoff": 2.0,   # radians
     "pose_beta": 1.0,
+    "pose_peak_prominence": 0.10,
 }
 KALMAN_DEFAULTS = {
     "process_noise": 40.0,           # acceleration spectral density, units^2 / s^3
     "measurement_noise": 0.02,       # measurement std, units
+    "peak_prominence": 0.10,
+    "strength": 1.0,                 # measurement_noise * strength
     "blink_process_noise": 200.0,
     "blink_measurement_noise": 0.005,
+    "brow_peak_prominence": 0.15,
     "pose_process_noise": 4.0,       # rad^2 / s^3
     "pose_measurement_noise": 0.01,  # rad
+    "pose_peak_prominence": 0.10,
 }
+for _defaults in (ONEEURO_DEFAULTS, KALMAN_DEFAULTS):      # per-region strength: mouth_strength, ...
+    _defaults.update({f"{c}_strength": 1.0 for c in REGIONS.values()})
 
 _POSE = re.compile(r"(yaw|pitch|roll)$", re.I)
+_MOUTH = re.compile(r"^(mouth|jaw|cheek|tongue|nose|lip)", re.I)
 
 
 def channel_class(name: str) -> str:
-    """``"blink"``, ``"pose"`` or ``""`` (coefficient) for a channel name."""
+    """``"blink"``, ``"pose"``, ``"mouth"``, ``"brow"``, ``"eye"`` or ``""`` (anything else) for a name."""
     if "blink" in name.lower():
         return "blink"
     if _POSE.search(name):
         return "pose"
+    if _MOUTH.match(name):
+        return "mouth"
+    if name.lower().startswith("brow"):
+        return "brow"
+    if name.lower().startswith("eye"):
+        return "eye"
     return ""
 
 
@@ -96,6 +122,55 @@ def _params(method: str, given: dict) -> dict:
             raise InputError(f"{method} filter parameter {k} must be a {'positive' if strict else 'non-negative'}"
                              f" number, got {v!r}")
     return out
+
+
+def parse_strength(text) -> dict:
+    """Filter parameters from a strength setting: a number (every region) or ``REGION=FACTOR`` pairs
+    (regions: mouth, brows, eyes, blink, head), e.g. ``1.5`` or ``mouth=0.5,brows=2``."""
+    if isinstance(text, (int, float)):
+        pairs = [("", float(text))]
+    else:
+        pairs = []
+        for part in filter(None, (p.strip() for p in str(text).split(","))):
+            name, sep, value = part.rpartition("=")
+            try:
+                factor = float(value)
+            except ValueError:
+                raise InputError(f"filter strength expects a number or REGION=FACTOR pairs, got '{part}'") from None
+            name = name.strip()
+            if sep and name not in REGIONS:
+                raise InputError(f"unknown filter region '{name}' (regions: {', '.join(REGIONS)})")
+            pairs.append((name if sep else "", factor))
+    out = {}
+    for name, factor in pairs:
+        if not np.isfinite(factor) or factor < 0:
+            raise InputError(f"filter strength must be a non-negative number, got {factor}")
+        out[f"{REGIONS[name]}_strength" if name else "strength"] = factor
+    return out
+
+
+def _keep_extrema(raw: np.ndarray, smoothed: np.ndarray, prominence: np.ndarray, reach: int = 3) -> np.ndarray:
+    """``smoothed`` with the raw value put back at prominent extrema (a jaw peak, a lip closure):
+    a sample that is the max (min) of the ``reach`` frames on each side and stands ``prominence`` above
+    (below) the lowest (highest) sample on *each* side keeps its raw value; the samples beside it blend
+    half way. Jitter is far smaller than a syllable's peak, so it is still smoothed away."""
+    n = len(raw)
+    if n < 3:
+        return smoothed
+    pad = np.pad(raw, ((reach, reach), (0, 0)), mode="edge")
+    left = np.stack([pad[reach - k:reach - k + n] for k in range(1, reach + 1)])
+    right = np.stack([pad[reach + k:reach + k + n] for k in range(1, reach + 1)])
+    with np.errstate(invalid="ignore"):
+        up = (raw >= left.max(0)) & (raw >= right.max(0)) & (raw - left.min(0) >= prominence) \
+            & (raw - right.min(0) >= prominence)
+        down = (raw <= left.min(0)) & (raw <= right.min(0)) & (left.max(0) - raw >= prominence) \
+            & (right.max(0) - raw >= prominence)
+    hit = (up | down) & (prominence > 0) & np.isfinite(raw)
+    w = hit.astype(np.float64)
+    w[1:] = np.maximum(w[1:], 0.5 * hit[:-1])
+    w[:-1] = np.maximum(w[:-1], 0.5 * hit[1:])
+    out = smoothed + w * (raw - smoothed)
+    return np.where(np.isfinite(out), out, smoothed)
 
 
 def _alpha(cutoff, dt):
@@ -207,12 +282,22 @@ def smooth(values, times, names, method: str = "oneeuro", **params) -> np.ndarra
     p = _params(method, params)
     if method == "none" or len(v) == 0:
         return v.copy()
+    strength = np.array([p["strength"] * p.get(f"{channel_class(n)}_strength", 1.0) for n in names])
+    off = strength == 0                           # strength 0: that channel is left as tracked
+    s = np.where(off, 1.0, strength)
     with np.errstate(invalid="ignore", over="ignore"):
         if method == "oneeuro":
-            return _one_euro(v, t, _per_channel(names, p, "min_cutoff"), _per_channel(names, p, "beta"),
-                             p["d_cutoff"])
-        return _kalman_rts(v, t, _per_channel(names, p, "process_noise"),
-                           _per_channel(names, p, "measurement_noise"))
+            args = (_per_channel(names, p, "min_cutoff") / s, _per_channel(names, p, "beta") / s,
+                    p["d_cutoff"])
+            out = _one_euro(v, t, *args)
+            if p["zero_lag"]:                     # forward-backward: the lags cancel (offline bakes)
+                out = _one_euro(out[::-1], -t[::-1], *args)[::-1]
+        else:
+            out = _kalman_rts(v, t, _per_channel(names, p, "process_noise"),
+                              _per_channel(names, p, "measurement_noise") * s)
+        out = _keep_extrema(v, out, _per_channel(names, p, "peak_prominence") * s)
+    out[:, off] = v[:, off]
+    return out
 
 
 def jitter(values) -> float:
@@ -253,13 +338,37 @@ def lag(raw, filtered, max_lag: int = 5) -> float:
     return float(np.average(lags, weights=weights)) if lags else 0.0
 
 
+def peaks(values, prominence: float = 0.1, min_height: float = 0.2, reach: int = 3) -> list[int]:
+    """Frames of the prominent maxima of a 1-D curve: the max of ``reach`` frames each side, at least
+    ``min_height`` and ``prominence`` above the lowest sample on each side (a syllable's jaw peak)."""
+    x = np.asarray(values, np.float64)
+    out = []
+    for i in range(reach, len(x) - reach):
+        w = x[i - reach:i + reach + 1]
+        if np.isfinite(w).all() and x[i] == w.max() and x[i] >= min_height \
+                and x[i] - w[:reach].min() >= prominence and x[i] - w[reach + 1:].min() >= prominence:
+            out.append(i)
+    return out
+
+
+def peak_retention(raw, filtered, **kw) -> list[float]:
+    """For each of ``peaks(raw)``: the filtered curve's max within one frame of it / the raw peak."""
+    raw, filtered = np.asarray(raw, np.float64), np.asarray(filtered, np.float64)
+    return [float(np.nanmax(filtered[i - 1:i + 2]) / raw[i]) for i in peaks(raw, **kw)]
+
+
 def benchmark(values, times, names, **methods) -> dict:
-    """``{method: {"jitter_reduction": fraction, "lag_frames": float}}`` for each filter."""
+    """``{method: {"jitter_reduction", "lag_frames", "jaw_peak_retention" (min over jawOpen's
+    peaks, None without peaks)}}`` for each filter (``methods``: name -> parameters)."""
     base = jitter(values)
+    names = list(names)
     out = {}
     for method in methods or {m: {} for m in FILTERS if m != "none"}:
         f = smooth(values, times, names, method, **(methods.get(method) or {}))
-        out[method] = {"jitter_reduction": 1 - jitter(f) / base if base else 0.0, "lag_frames": lag(values, f)}
+        kept = peak_retention(np.asarray(values)[:, names.index("jawOpen")],
+                              f[:, names.index("jawOpen")]) if "jawOpen" in names else []
+        out[method] = {"jitter_reduction": 1 - jitter(f) / base if base else 0.0, "lag_frames": lag(values, f),
+                       "jaw_peak_retention": min(kept) if kept else None}
     return out
 
 
@@ -274,4 +383,6 @@ if __name__ == "__main__":     # run as mimic.addon.filters with a TRACKS.json a
     keep = np.isfinite(coeff).any(axis=0)
     names = [n for n, k in zip(ARKIT_52, keep) if k]
     for method, result in benchmark(coeff[:, keep], tracks.times, names).items():
-        print(f"{method:8s} jitter -{100 * result['jitter_reduction']:.0f} %  lag {result['lag_frames']:.2f} frames")
+        kept = result["jaw_peak_retention"]
+        print(f"{method:8s} jitter -{100 * result['jitter_reduction']:.0f} %  lag {result['lag_frames']:.2f} frames"
+              f"  jaw peaks kept {'-' if kept is None else f'{100 * kept:.0f} %'}")

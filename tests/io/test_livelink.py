@@ -208,3 +208,72 @@ def test_write_errors(tmp_path):
         livelink.write_csv(tmp_path / "b.csv", 30, np.zeros((2, 52)), head=np.zeros((3, 3)))
     with pytest.raises(ValueError):
         livelink.write_csv(tmp_path / "c.csv", 0, np.zeros((2, 52)))
+
+
+# ---- timing from the timecodes (issue 12) --------------------------------------------------------
+
+def _take_lines(timecodes, jaw=None):
+    lines = ["Timecode,BlendShapeCount,JawOpen"]
+    for i, tc in enumerate(timecodes):
+        lines.append(f"{tc},61,{(jaw[i] if jaw is not None else i / 100):.2f}")
+    return "\n".join(lines) + "\n"
+
+
+def test_rows_go_where_their_timecodes_say(tmp_path):
+    tcs = [livelink.format_timecode(i, 30) for i in range(60)]
+    path = tmp_path / "gap.csv"
+    kept = tcs[:20] + tcs[25:40] + [tcs[39]] + tcs[40:]         # 5 rows lost, one row twice
+    path.write_text(_take_lines(kept, [int(t[9:11]) / 100 + int(t[6:8]) * 0.3 for t in kept]))
+    with pytest.warns(livelink.LiveLinkWarning, match="1 row.*same|repeat"):
+        take = livelink.read_csv(path)
+    assert take.fps == 30.0 and take.frame_count == 60 and take.dropped_rows == 1
+    assert take.present[:20].all() and not take.present[20:25].any() and take.present[25:].all()
+    jaw = take.coefficients[:, arkit.INDEX["jawOpen"]]
+    expected = np.array([(i % 30) / 100 + (i // 30) * 0.3 for i in range(60)])
+    np.testing.assert_allclose(jaw[take.present], expected[take.present], atol=1e-6)
+    assert take.start_timecode == "00:00:00:00.000" and take.start_seconds == 0.0
+    tracks = livelink.take_to_tracks(take, "gap.csv")
+    assert tracks.frame_count == 60 and len(tracks.tracks[0].frames) == 55
+
+
+def test_drop_frame_timecodes_are_2997(tmp_path):
+    # 00:00:59;28, 00:00:59;29, then 00:01:00;02 (labels ;00 and ;01 skipped at the minute)
+    tcs = ["00:00:59;27", "00:00:59;28", "00:00:59;29", "00:01:00;02", "00:01:00;03", "00:01:00;04"]
+    path = tmp_path / "df.csv"
+    path.write_text(_take_lines(tcs))
+    take = livelink.read_csv(path)
+    assert take.drop_frame and take.fps == 29.97
+    assert take.frame_count == 6 and take.present.all()           # no gap at the minute
+    assert livelink.timecode_seconds("00:01:00;02") == pytest.approx(1800 * 1001 / 30000)
+    assert livelink.timecode_seconds("00:10:00;00") == pytest.approx(17982 * 1001 / 30000)
+    assert take.start_seconds == pytest.approx(livelink.timecode_seconds("00:00:59;27"))
+
+
+def test_start_timecode_kept_on_tracks(tmp_path):
+    tcs = [f"14:03:12:{f:02d}.000" for f in range(20, 30)]
+    path = tmp_path / "phone.csv"
+    path.write_text(_take_lines(tcs))
+    tracks = livelink.read_tracks(path, fps=30)
+    assert tracks.start_timecode == "14:03:12:20.000"
+    assert tracks.start_time == pytest.approx(14 * 3600 + 3 * 60 + 12 + 20 / 30)
+    with pytest.raises(InputError, match="not a timecode"):
+        livelink.timecode_seconds("noon")
+
+
+def test_semicolon_decimal_comma_file_is_read(tmp_path):
+    path = tmp_path / "excel.csv"
+    lines = ["Timecode;BlendShapeCount;JawOpen;EyeBlinkLeft"]
+    for i in range(30):
+        lines.append(f"{livelink.format_timecode(i, 30)};61;0,{i:02d};0,5")
+    path.write_text("\n".join(lines) + "\n")
+    take = livelink.read_csv(path)
+    assert take.frame_count == 30 and take.fps == 30.0
+    np.testing.assert_allclose(take.coefficients[:, arkit.INDEX["jawOpen"]], np.arange(30) / 100, rtol=1e-6)
+    np.testing.assert_allclose(take.coefficients[:, arkit.INDEX["eyeBlinkLeft"]], 0.5)
+
+
+def test_tab_separated_file_refused_with_the_reason(tmp_path):
+    path = tmp_path / "tabs.csv"
+    path.write_text("Timecode\tJawOpen\n00:00:00:00.000\t0.1\n")
+    with pytest.raises(InputError, match="separated by tabs"):
+        livelink.read_csv(path)

@@ -55,10 +55,14 @@ def test_one_euro_ramp_lag_at_most_one_frame():
     n = 100
     for slope in (0.05, 0.3, 1.0, 3.0):                      # units per second, slow to fast
         x = slope * times(n)
-        f = smooth(x[:, None], times(n), ["jawOpen"], "oneeuro")[:, 0]
+        # the causal mode (one pass) at a 4 Hz rest cutoff: lag bounded by a frame
+        f = smooth(x[:, None], times(n), ["jawOpen"], "oneeuro", zero_lag=0, min_cutoff=4.0)[:, 0]
         delay = (x[60:] - f[60:]) / (slope / FPS)            # steady-state delay in frames
         assert delay.max() <= 1.0, slope
         assert delay.min() > 0.1                             # it is a causal filter: some lag
+        # the default forward-backward pass: no lag away from the clip's ends
+        g = smooth(x[:, None], times(n), ["jawOpen"], "oneeuro")[:, 0]
+        assert np.abs((x[20:80] - g[20:80]) / (slope / FPS)).max() < 0.05, slope
 
 
 @pytest.mark.parametrize("method", ["oneeuro", "kalman"])
@@ -100,7 +104,9 @@ def test_blinks_keep_their_depth(method, shape):
 def test_channel_classes():
     assert channel_class("eyeBlinkLeft") == channel_class("Blink_L") == "blink"
     assert channel_class("headYaw") == channel_class("HeadPitch") == channel_class("leftEyeRoll") == "pose"
-    assert channel_class("mouthRollLower") == channel_class("jawOpen") == ""
+    assert channel_class("mouthRollLower") == channel_class("jawOpen") == channel_class("cheekPuff") == "mouth"
+    assert channel_class("browInnerUp") == "brow" and channel_class("eyeLookUpLeft") == "eye"
+    assert channel_class("something") == ""
 
 
 @pytest.mark.parametrize("method", ["oneeuro", "kalman"])
@@ -127,7 +133,7 @@ def test_kalman_smoother_reduces_noise_more_than_the_filter_alone():
     # offline RTS pass: no lag, a ramp comes out as the ramp (a causal filter lags it)
     ramp = (0.8 * t / t[-1])[:, None]
     np.testing.assert_allclose(smooth(ramp, t, ["a"], "kalman"), ramp, atol=1e-4)
-    assert (ramp - smooth(ramp, t, ["a"], "oneeuro"))[20:].min() > 1e-3
+    assert (ramp - smooth(ramp, t, ["a"], "oneeuro", zero_lag=0))[20:].min() > 1e-3
     # a lower measurement noise trusts the data more: less smoothing
     g = smooth(raw, t, list("abcd"), "kalman", measurement_noise=0.002)
     assert jitter(g) > jitter(f)
@@ -153,3 +159,72 @@ def test_speed_many_channels():
     for method in ("oneeuro", "kalman"):
         smooth(v, times(1000), [f"c{i}" for i in range(59)], method)
     assert time.perf_counter() - t0 < 2.0
+
+
+# ---- peaks of speech and song (issue 12) ---------------------------------------------------------
+
+def syllables(n=150, seed=4, sigma=0.01):
+    """Sung syllables: 1-frame jaw peaks (0.26 -> 0.44 -> 0.22 at 29.97 fps) on tracking jitter."""
+    rng = np.random.default_rng(seed)
+    x = np.full(n, 0.05)
+    for i, h in zip(range(15, n - 10, 18), (0.44, 0.42, 0.45, 0.31, 0.50, 0.29, 0.40)):
+        x[i - 2:i + 3] = [0.08, 0.26, h, 0.22, 0.06]
+    return x, x + sigma * rng.standard_normal(n)
+
+
+@pytest.mark.parametrize("method", ["oneeuro", "kalman"])
+def test_fast_jaw_peaks_kept_within_5_percent(method):
+    from mimic.addon.retarget.filters import peak_retention
+    clean, raw = syllables()
+    t = np.arange(len(raw)) / 29.97
+    names = ["jawOpen", "browInnerUp"]
+    v = np.stack([raw, raw], axis=1)
+    f = smooth(v, t, names, method)
+    kept = peak_retention(raw, f[:, 0])
+    assert len(kept) == 7 and min(kept) >= 0.95, kept
+    # the flat stretches between syllables (jitter only) are still smoothed
+    rest = np.ones(len(raw), bool)
+    for i in range(15, len(raw) - 10, 18):
+        rest[i - 4:i + 5] = False
+    assert jitter(np.where(rest, f[:, 0], np.nan)) < 0.6 * jitter(np.where(rest, raw, np.nan))
+
+
+def test_strength_per_region():
+    from mimic.addon.retarget.filters import parse_strength
+    assert parse_strength("1.5") == {"strength": 1.5}
+    assert parse_strength(2) == {"strength": 2.0}
+    assert parse_strength("mouth=0.5, brows=2,head=1") == {"mouth_strength": 0.5, "brow_strength": 2.0,
+                                                           "pose_strength": 1.0}
+    with pytest.raises(InputError, match="unknown filter region 'lips'"):
+        parse_strength("lips=2")
+    with pytest.raises(InputError, match="non-negative"):
+        parse_strength("-1")
+    _, raw = noisy(sigma=0.02)
+    t = times(len(raw))
+    names = ["jawOpen", "browInnerUp", "eyeLookUpLeft", "headYaw"]
+    base = smooth(raw, t, names, "oneeuro")
+    strong = smooth(raw, t, names, "oneeuro", strength=2.0)
+    assert all(jitter(strong[:, k]) < jitter(base[:, k]) for k in range(4))
+    # strength 0 on one region leaves it as tracked, the others filtered as before
+    off = smooth(raw, t, names, "oneeuro", **parse_strength("mouth=0"))
+    np.testing.assert_array_equal(off[:, 0], raw[:, 0])
+    np.testing.assert_allclose(off[:, 1:], base[:, 1:])
+
+
+def test_hamilton_jaw_peaks_kept_and_jitter_removed(hamilton_tracks):
+    """The singing shot (main track, 91 frames): the default filter keeps every prominent jawOpen peak
+    within 5 % (the one-pass One Euro of before kept 71 %) and still removes >= 40 % of the jitter."""
+    from mimic.addon.channels import ARKIT_52
+    from mimic.addon.retarget.filters import benchmark
+    dense = hamilton_tracks.dense(hamilton_tracks.main_track())
+    c = dense["coefficients"].astype(np.float64)
+    keep = np.isfinite(c).any(axis=0)
+    names = [n for n, k in zip(ARKIT_52, keep) if k]
+    result = benchmark(c[:, keep], hamilton_tracks.times, names, oneeuro={}, kalman={})
+    for method, r in result.items():
+        assert r["jaw_peak_retention"] is not None and r["jaw_peak_retention"] >= 0.95, (method, r)
+        assert r["jitter_reduction"] >= 0.4, (method, r)
+        assert abs(r["lag_frames"]) <= 0.1, (method, r)
+    rot = dense["rotation"].astype(np.float64)
+    f = smooth(rot, hamilton_tracks.times, ["headYaw", "headPitch", "headRoll"], "oneeuro")
+    assert jitter(f) < 0.5 * jitter(rot)

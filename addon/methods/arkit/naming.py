@@ -107,6 +107,12 @@ SYNONYMS: dict[str, tuple[tuple[str, float], ...]] = {
     "nostril": (("nosesneer", 1.0),),                  # VALID Lnostril
 }
 
+# One source, two alternative shapes of one character (VALID LsmileClose / LsmileOpen both sculpt
+# the whole smile, the open one with the jaw dropped): driving both doubles the grin. The variant
+# (key) gets its row disabled when the character also has the default (value) on the same side, so
+# the enabled gains of a source sum to 1; enable the open row in the mapping to blend by hand.
+VARIANTS: dict[str, str] = {"smileopen": "smileclose"}
+
 # normalised pose source -> (which bone: "head" | "L" | "R", rotation_euler index)
 _POSE_TARGETS = {
     (f"{part}{angle}", side): (part if part == "head" else side, axis)
@@ -205,10 +211,18 @@ def auto_match(character: Character, sources=None) -> Mapping:
 
     mapping = Mapping()
     used: set[str] = set()
+    present = {normalize(c.label) for c in character.controls if c.kind in (SHAPE_KEY, PROPERTY)}
     for c in character.controls:
         if c.kind not in (SHAPE_KEY, PROPERTY) or is_reference_key(c):
             continue
         found = _match(c.label, index)
+        stem, side = normalize(c.label)
+        variant_of = VARIANTS.get(stem)
+        if found and variant_of and (variant_of, side) in present:
+            mapping.controls[c.key] = c          # an alternative shape: offered, not driven by default
+            for source, gain in found:
+                mapping.rows.append(MappingRow(source, c.key, gain=gain, enabled=False))
+            continue
         if not found:
             if c.key not in mapping.unmatched_targets:
                 mapping.unmatched_targets.append(c.key)

@@ -259,3 +259,19 @@ def test_load_preset_errors(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(InputError, match="not a Mimic mapping preset"):
         load_preset(bad, ch)
+
+
+def test_valid_smile_not_doubled():
+    """VALID has LsmileClose and LsmileOpen, both whole smiles: mouthSmileLeft drives the closed one; the
+    open one's row is there but disabled, so the enabled gains of each smile source sum to 1 (issue 12)."""
+    m = auto_match(character("valid", VALID))
+    for side in "LR":
+        src = f"mouthSmile{'Left' if side == 'L' else 'Right'}"
+        enabled = {r.target.split(":", 1)[1]: r.gain for r in m.rows if r.source == src and r.enabled}
+        assert enabled == {f"h_expressions.{side}smileClose_h": 1.0}, enabled
+        opened = [r for r in m.rows if r.source == src and r.target.endswith(f"{side}smileOpen_h")]
+        assert len(opened) == 1 and not opened[0].enabled
+    assert not any(t.endswith("smileOpen_h") for t in m.unmatched_targets)
+    # a character with only the open variant still gets it driven
+    m = auto_match(character("open", ["Basis", "LsmileOpen", "RsmileOpen"]))
+    assert {r.target.split(":", 1)[1] for r in m.rows if r.enabled} == {"LsmileOpen", "RsmileOpen"}
