@@ -3,6 +3,7 @@
 Commands:
   track     VIDEO_OR_IMAGE_DIR --out TRACKS.json [--csv OUT.csv] [--face ID] [--estimator NAME] [--fps N]
   retarget  --blend IN.blend (--video V | --tracks T) --target OBJ ... --out OUT.blend [--report R.json]
+  character prepare|train|landmarks --blend B --target OBJ ...  per-character set-up of --method exprgen
   bench   per-stage timings and end-to-end frames/s on the shared clips (writes docs/benchmarks.md)
   bench-accuracy  estimator accuracy (mimic vs mediapipe) on the val renders and real clips (docs/benchmarks.md)
   build   [--out dist/] [--no-split]  the installable extension zips, one per platform (after setup.sh)
@@ -77,6 +78,60 @@ def method_options(args, core) -> dict:
     return cls.settings(given)
 
 
+def add_character_parser(sub, core) -> None:
+    """``character prepare | train | landmarks``: a learned method's per-character set-up, headless."""
+    c = sub.add_parser("character", help="prepare a character for --method exprgen: landmarks, pose library, model",
+                       description="Per-character set-up of the learned retargeting methods (exprgen, cmlp): find "
+                                   "its landmark vertices, build its pose library, train its ExprGen model. Results "
+                                   "are cached (--cache), so 'retarget' and the sidebar reuse them.")
+    csub = c.add_subparsers(dest="character_command", required=True, parser_class=_Parser, metavar="STEP")
+
+    def common(p, cache=True):
+        p.add_argument("--blend", required=True, help="input .blend file holding the character")
+        p.add_argument("--target", required=True, metavar="OBJECT", help="the character's mesh (with shape keys)")
+        if cache:
+            p.add_argument("--landmarks", action="append", default=[], metavar="OBJECT=FILE.json",
+                           help="landmark vertices for OBJECT (docs/character-landmarks.md; default: those stored "
+                                "on the object by the sidebar, else found on a neutral front render)")
+            p.add_argument("--cache", default=None, metavar="DIR",
+                           help="folder for pose libraries and trained models (default: Blender's user cache folder)")
+            p.add_argument("--samples", type=int, default=None, metavar="N",
+                           help="random control mixtures in the pose library, besides each control alone "
+                                "(default: the exprgen option's, " + str(core.method_class("exprgen").settings({})
+                                                                         ["samples"]) + ")")
+            p.add_argument("--renders", type=int, default=0, metavar="N",
+                           help="thumbnails to render into the library: the neutral pose, then each control at "
+                                "full (default 0; the sidebar's preview grid shows them)")
+        p.add_argument("--quiet", action="store_true", help="no progress lines")
+
+    p = csub.add_parser("prepare", help="build (or load from the cache) the character's pose library",
+                        description="Build the pose library of --target (what each shape key / property does to the "
+                                    "face), or load it from the cache; print the landmark confidences, the library "
+                                    "path and the time taken. Progress goes to stderr.")
+    common(p)
+    t = csub.add_parser("train", help="prepare, then train (or load) the character's ExprGen model",
+                        description="Build or load the pose library, then train the ExprGen model of --target (or "
+                                    "load it from the cache; --retrain trains again) and print its training metrics "
+                                    "and what each control was learned to follow.")
+    common(t)
+    for opt in core.method_class("exprgen").options:
+        if opt.name == "samples":
+            continue
+        if opt.kind == "bool":
+            flag = opt.flag if not opt.default else "--no-" + opt.flag[2:]
+            t.add_argument(flag, dest=f"exprgen_{opt.name}", action="store_const", const=not opt.default,
+                           default=None, help=("turn off (on by default): " if opt.default else "") + opt.help)
+        else:
+            t.add_argument(opt.flag, dest=f"exprgen_{opt.name}", default=None, metavar=opt.kind.upper(),
+                           help=f"{opt.help} (default: {opt.default})")
+    lm = csub.add_parser("landmarks", help="find the landmark vertices on a front render and write a landmark file",
+                         description="Render --target's neutral face from the front, find the 20 named landmarks on "
+                                     "it and write them as a landmark file to edit (docs/character-landmarks.md); "
+                                     "pass it back with --landmarks OBJECT=FILE.json.")
+    common(lm, cache=False)
+    lm.add_argument("--out", required=True, metavar="FILE.json", help="landmark file to write")
+
+
 def build_parser() -> argparse.ArgumentParser:
     _package()
     from mimic.addon.retarget import core
@@ -91,7 +146,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--face", type=int, help="track id for --csv (default: the longest track)")
     t.add_argument("--estimator", default=None, help="coefficient estimator (default: mediapipe)")
     t.add_argument("--fps", type=float, default=None,
-                   help="frame rate of an image sequence (default 30) or override a video's")
+                   help="frame rate of an image sequence (default 30); a video keeps its own unless --force-fps")
+    t.add_argument("--force-fps", action="store_true",
+                   help="let --fps retime a video (its frames are then stamped at --fps, not at its own rate)")
     t.add_argument("--quiet", action="store_true", help="no progress lines")
 
     r = sub.add_parser("retarget", help="bake tracked faces onto characters in a .blend file",
@@ -118,13 +175,24 @@ def build_parser() -> argparse.ArgumentParser:
                    help="folder for pose libraries and trained models (default: Blender's user cache folder)")
     add_method_options(r, core)
     r.add_argument("--filter", default="oneeuro", choices=["oneeuro", "kalman", "none"], help="temporal filter (default: oneeuro)")
+    r.add_argument("--filter-strength", default=None, metavar="S|REGION=S,...",
+                   help="filter strength: a number (default 1.0; > 1 smooths more, 0 not at all) or per region, "
+                        "e.g. mouth=0.5,brows=2 (regions: mouth, brows, eyes, blink, head)")
+    r.add_argument("--timecode-start", default=None, metavar="HH:MM:SS:FF",
+                   help="timecode of the scene's start frame: a Live Link CSV's keys go where their timecodes "
+                        "say relative to it (default: the clip starts at the scene start)")
     r.add_argument("--head-bone", default=None, help="armature bone head rotation drives (default: auto-find 'Head')")
     r.add_argument("--head-object", default=None,
                    help="object whose rotation head pose drives, e.g. the head mesh itself (default: none)")
     r.add_argument("--frame-offset", type=float, default=0.0, help="scene frames added to every key (default: 0)")
+    r.add_argument("--audio", action=argparse.BooleanOptionalAction, default=None,
+                   help="put the video's sound into the scene as a sound strip starting with the keys (default: "
+                        "on when the source is a video file with an audio stream)")
     r.add_argument("--reduce", type=float, default=None, metavar="TOLERANCE",
                    help="keep only the keys needed to stay within TOLERANCE (default: one key per frame)")
-    r.add_argument("--fps", type=float, default=None, help="frame rate of an image sequence or CSV (default 30 / inferred)")
+    r.add_argument("--fps", type=float, default=None, help="frame rate of an image sequence or CSV (default 30 / inferred); "
+                                                          "a video keeps its own unless --force-fps")
+    r.add_argument("--force-fps", action="store_true", help="let --fps retime a --video")
     r.add_argument("--out", required=True, help="output .blend (written only on success)")
     r.add_argument("--report", help="REPORT.json: per target the channels and frames keyed, unmatched channels, "
                                     "frames with no face")
@@ -142,6 +210,19 @@ def build_parser() -> argparse.ArgumentParser:
     a.add_argument("--val", default=str(HERE / ".cache" / "ict_renders" / "val.npz"), help="collected val renders")
     a.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clips")
     a.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
+
+    e = sub.add_parser("bench-exprgen", help="ExprGen / C-MLP on name-blind characters vs arkit (docs/benchmarks.md)",
+                       description="Drive name-blind copies of the shared characters from the shared clips with "
+                                   "exprgen and compare with arkit on the original names (training/bench_exprgen.py).")
+    e.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clips")
+    e.add_argument("--characters", default=str(HERE.parent / "shared" / "data" / "characters"),
+                   help="folder with the character .blend files")
+    e.add_argument("--cache", default=str(HERE / ".cache" / "bench" / "exprgen_cache"),
+                   help="fresh cache folder for the pose libraries and models (emptied per character)")
+    e.add_argument("--samples", type=int, default=None, help="library mixtures (default: the method's)")
+    e.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
+
+    add_character_parser(sub, core)
 
     x = sub.add_parser("build", help="build the installable extension zips (dist/mimic-<version>-<platform>.zip)",
                        description="Validate blender_manifest.toml and build one extension zip per platform with "
@@ -168,11 +249,32 @@ def _check_writable(target: Path) -> None:
         raise OutputError(f"cannot write {target}: permission denied")
 
 
+def _check_video_fps(path, fps, force: bool) -> None:
+    """``--fps`` names an image sequence's rate; on a video it would silently retime the take."""
+    from mimic.addon.errors import InputError
+    from mimic.addon.io.video import IMAGE_EXTENSIONS
+
+    p = Path(path)
+    if fps is None or force or p.is_dir() or p.suffix.lower() in IMAGE_EXTENSIONS or not p.is_file():
+        return
+    raise InputError(f"--fps {fps:g} would retime the video {p.name} (it has its own frame rate, and every key "
+                     f"would move); leave --fps out, or add --force-fps to retime it on purpose")
+
+
+def _frames_line(tracks) -> str:
+    """Decoded frames, with the container's claim when it differs (obama.mp4: 55 decoded, 158 declared)."""
+    declared = getattr(tracks, "declared_frame_count", None)
+    if declared and declared != tracks.frame_count:
+        return f"{tracks.frame_count} frames decoded, {declared} declared by the container"
+    return f"{tracks.frame_count} frames"
+
+
 def cmd_track(mimic, args) -> int:
     from mimic.addon.io import livelink, tracks as tracks_mod
     from mimic.addon.tracking.pipeline import NoFaceWarning, track_video
     from mimic.addon.progress import StderrProgress
 
+    _check_video_fps(args.input, args.fps, args.force_fps)
     out = Path(args.out)
     for target in filter(None, [out, Path(args.csv) if args.csv else None]):
         _check_writable(target)
@@ -189,7 +291,7 @@ def cmd_track(mimic, args) -> int:
     elif result.tracks:
         track = result.main_track()
     tracks_mod.save(result, out)
-    print(f"wrote {out} ({len(result.tracks)} track(s), {result.frame_count} frames)", file=sys.stderr)
+    print(f"wrote {out} ({len(result.tracks)} track(s), {_frames_line(result)})", file=sys.stderr)
     if args.csv:
         dense = result.dense(track)
         livelink.write_track_csv(args.csv, result.fps, dense)
@@ -233,6 +335,25 @@ def _summary(name: str, rep: dict) -> None:
           file=sys.stderr)
 
 
+def _add_audio(api, args, tracks, scene) -> dict | None:
+    """The video's sound as a strip where the keys start (--audio / --no-audio; default on for a video
+    with an audio stream). A missing stream is a warning, never a failure."""
+    from mimic.addon.errors import InputError
+    from mimic.operators.audio import wants_audio
+    if args.audio is False or (args.audio is None and not wants_audio(tracks)):
+        return None
+    try:
+        added = api.add_audio(tracks.source, scene, frame_start=scene.frame_start + args.frame_offset)
+    except InputError as exc:
+        if args.audio:
+            print(f"warning: --audio: {exc}", file=sys.stderr)
+        else:
+            print(f"no audio added: {exc}", file=sys.stderr)
+        return {"error": str(exc)}
+    print(f"audio: sound strip '{added['strip']}' from frame {added['frame_start']:g}", file=sys.stderr)
+    return added
+
+
 def cmd_retarget(mimic, args) -> int:
     import json
 
@@ -258,6 +379,14 @@ def cmd_retarget(mimic, args) -> int:
     if args.method not in api.methods():
         raise InputError(f"unknown method '{args.method}' (available: {', '.join(api.methods())})")
     settings = method_options(args, core)
+    if args.video:
+        _check_video_fps(args.video, args.fps, args.force_fps)
+    if args.filter_strength is not None:                      # a bad value fails before tracking
+        from mimic.addon.retarget.filters import parse_strength
+        parse_strength(args.filter_strength)
+    if args.timecode_start is not None:
+        from mimic.addon.io.livelink import timecode_seconds
+        timecode_seconds(args.timecode_start)
     pairs = _pairs(args)
     if Path(bpy.data.filepath or "").resolve() != blend.resolve():
         print(f"opening {blend}", file=sys.stderr)
@@ -286,6 +415,7 @@ def cmd_retarget(mimic, args) -> int:
         tracks = api.track(args.video, estimator=args.estimator, fps=args.fps, progress=StderrProgress())
         if not tracks.tracks:
             raise NoFaceError(f"no face found in the whole clip {args.video}")
+        print(f"tracked {args.video}: {len(tracks.tracks)} track(s), {_frames_line(tracks)}", file=sys.stderr)
     else:
         tracks = api.load_tracks(args.tracks, fps=args.fps)
         if not tracks.tracks:
@@ -295,23 +425,187 @@ def cmd_retarget(mimic, args) -> int:
         print(f"retargeting track {'main' if face is None else face} -> {name}", file=sys.stderr)
         rep = api.retarget(tracks, name, method=args.method, face=face, built=built[name],
                            method_options=settings, filter=args.filter, frame_offset=args.frame_offset,
-                           reduce=args.reduce)
+                           reduce=args.reduce, filter_strength=args.filter_strength,
+                           timecode_start=args.timecode_start)
         _summary(name, rep)
         reports.append(rep)
     for name, method in secondaries:
         print(f"retargeting {pairs[0][1]} -> {name} (C-MLP)", file=sys.stderr)
         rep = api.retarget(tracks, name, method="cmlp", face=pairs[0][0], built=method, filter=args.filter,
-                           frame_offset=args.frame_offset, reduce=args.reduce)
+                           frame_offset=args.frame_offset, reduce=args.reduce, filter_strength=args.filter_strength,
+                           timecode_start=args.timecode_start)
         _summary(name, rep)
         reports.append(rep)
+    audio = _add_audio(api, args, tracks, bpy.context.scene)
     bpy.ops.wm.save_as_mainfile(filepath=str(out.resolve()), copy=True)
     print(f"wrote {out}", file=sys.stderr)
     if args.report:
         doc = {"schema": "mimic.retarget-report", "version": 1, "source": tracks.source, "source_fps": tracks.fps,
                "scene_fps": bpy.context.scene.render.fps / bpy.context.scene.render.fps_base,
-               "frame_count": tracks.frame_count, "targets": reports}
+               "frame_count": tracks.frame_count, "targets": reports, "audio": audio}
         Path(args.report).write_text(json.dumps(doc, indent=1))
         print(f"wrote {args.report}", file=sys.stderr)
+    return 0
+
+
+class _BlenderLogToStderr:
+    """Route what Blender itself prints on stdout (file reads, Cycles render lines) to stderr while
+    a ``character`` step runs, so stdout holds only the results; Python warnings are collected
+    (printed once as ``warning:`` lines by the caller)."""
+
+    def __enter__(self):
+        import os
+        sys.stdout.flush()
+        self._saved = os.dup(1)
+        os.dup2(2, 1)
+        self._warnings = warnings.catch_warnings(record=True)
+        self.caught = self._warnings.__enter__()
+        warnings.simplefilter("always", UserWarning)
+        return self
+
+    def __exit__(self, *exc):
+        import os
+        self._warnings.__exit__(*exc)
+        sys.stdout.flush()
+        os.dup2(self._saved, 1)
+        os.close(self._saved)
+        return False
+
+
+def _open_character(args):
+    """Open ``--blend`` and return (bpy, the ``--target`` mesh)."""
+    from mimic.addon.errors import InputError
+
+    try:
+        import bpy
+    except ImportError:
+        raise InputError("character needs Blender: install the bpy module (setup.sh does) or run "
+                         "blender -b --python cli.py -- character ...") from None
+    blend = Path(args.blend)
+    if not blend.is_file():
+        raise InputError(f"blend file not found: {blend}")
+    if Path(bpy.data.filepath or "").resolve() != blend.resolve():
+        try:
+            bpy.ops.wm.open_mainfile(filepath=str(blend))
+        except RuntimeError as exc:
+            raise InputError(f"cannot open {blend}: {str(exc).strip().splitlines()[-1]}") from None
+    from mimic.operators.scene_data import get_object
+    obj = get_object(args.target)
+    if obj.type != "MESH":
+        raise InputError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh: give the character's face mesh")
+    return bpy, obj
+
+
+def _print_landmarks(library) -> None:
+    from mimic.addon.methods.exprgen.library import LANDMARK_NAMES
+    from mimic.addon.methods.exprgen.method import landmark_report
+
+    rep = landmark_report(library)
+    low = set(rep["landmarks_unreliable"])
+    print("landmarks (vertex, confidence):")
+    for name, vertex in zip(LANDMARK_NAMES, library.landmark_ids):
+        if vertex < 0:
+            print(f"  {name:20s}      -  missing")
+            continue
+        c = rep["landmark_confidence"][name]
+        print(f"  {name:20s} {int(vertex):6d}  {c:.2f}{'  unreliable' if name in low else ''}")
+
+
+def _character_library(mimic, args, obj):
+    """(PoseLibrary, path, seconds, cached) for ``character prepare`` / ``train``."""
+    import time
+
+    from mimic.addon.errors import InputError
+    from mimic.addon.progress import StderrProgress
+
+    files = _landmark_files(args.landmarks)
+    unknown = sorted(set(files) - {obj.name})
+    if unknown:
+        raise InputError(f"--landmarks names {', '.join(unknown)}, not the --target {obj.name}")
+    if args.samples is not None and args.samples < 0:
+        raise InputError(f"--samples must be 0 or more, got {args.samples}")
+    if args.renders < 0:
+        raise InputError(f"--renders must be 0 or more, got {args.renders}")
+    t0 = time.perf_counter()
+    steps, path = mimic.api.pose_library(obj, cache_dir=args.cache, landmarks=files.get(obj.name),
+                                         samples=args.samples, renders=args.renders, steps=True,
+                                         progress=None if args.quiet else StderrProgress())
+    cached = path.exists()
+    from mimic.operators.character_analysis import drain
+    library = drain(steps)
+    seconds = time.perf_counter() - t0
+    if (library.landmark_ids < 0).all():
+        notes = [n for n in library.metadata.get("notes", []) if "no face" in n]
+        raise InputError((notes[0] if notes else f"no landmarks for '{obj.name}'") +
+                         f" (make a landmark file: cli.py character landmarks --blend {args.blend} "
+                         f"--target {obj.name} --out FILE.json, or give --landmarks {obj.name}=FILE.json)")
+    return library, path, seconds, cached
+
+
+def cmd_character(mimic, args) -> int:
+    import json
+    import time
+
+    if args.character_command == "landmarks":
+        from mimic.addon.methods.exprgen import library as lib
+        from mimic.operators import landmarks as lm
+        out = Path(args.out)
+        if out.suffix.lower() != ".json":
+            from mimic.addon.errors import InputError
+            raise InputError(f"--out must be a .json landmark file, got {out}")
+        _check_writable(out)
+        t0 = time.perf_counter()
+        with _BlenderLogToStderr() as log:
+            bpy, obj = _open_character(args)
+            found = lm.find(obj, keep=False)
+        for w in log.caught:
+            if issubclass(w.category, UserWarning):
+                print(f"warning: {w.message}", file=sys.stderr)
+        lib.save_landmarks(out, found.vertices, len(obj.data.vertices))
+        print(f"face presence {found.presence:.2f} on the front render")
+        for name in lib.LANDMARK_NAMES:
+            v = found.vertices.get(name)
+            c = found.confidence.get(name, 0.0)
+            flag = "  unreliable" if c < lm.LOW_CONFIDENCE else ""
+            print(f"  {name:20s} {v if v is not None else '-':>6}  {c:.2f}{flag}")
+        print(f"wrote {out} ({len(found.vertices)} landmarks, {time.perf_counter() - t0:.1f} s)")
+        return 0
+    with _BlenderLogToStderr():
+        bpy, obj = _open_character(args)
+        library, path, seconds, cached = _character_library(mimic, args, obj)
+    _print_landmarks(library)
+    how = "loaded from the cache" if cached else "built"
+    print(f"pose library {path}")
+    print(f"  {library.pose_count} poses × {len(library.keys)} controls, {len(library.region_ids)} face vertices, "
+          f"{0 if library.thumbnails is None else len(library.thumbnails)} thumbnails; {how} in {seconds:.1f} s")
+    for note in library.metadata.get("notes", []):
+        print(f"warning: {note}", file=sys.stderr)
+    if args.character_command == "prepare":
+        return 0
+    from mimic.addon.progress import StderrProgress
+    from mimic.addon.retarget import core
+    from mimic.operators.scene_data import describe
+    given = {k[len("exprgen_"):]: v for k, v in vars(args).items() if k.startswith("exprgen_") and v is not None}
+    if args.samples is not None:
+        given["samples"] = args.samples
+    options = core.method_class("exprgen").settings(given)
+    t0 = time.perf_counter()
+    files = _landmark_files(args.landmarks)
+    with _BlenderLogToStderr():
+        method = mimic.api.build_method(obj, describe(obj), "exprgen", options, cache_dir=args.cache,
+                                        landmarks=files or None, progress=None if args.quiet else StderrProgress())
+    report = method.build_report["exprgen"]
+    print(f"ExprGen model {report.get('model')}")
+    print(f"  {'loaded from the cache' if report.get('cached') else 'trained'} in {time.perf_counter() - t0:.1f} s")
+    for key, value in report.items():
+        if key in ("model", "cached", "controls"):
+            continue
+        text = ", ".join(map(str, value)) if isinstance(value, list) else \
+            (f"{value:.4g}" if isinstance(value, float) else json.dumps(value) if isinstance(value, dict) else value)
+        print(f"  {key}: {text}")
+    print("controls (the features each was learned to follow):")
+    for key, text in report.get("controls", {}).items():
+        print(f"  {key}: {text}")
     return 0
 
 
@@ -345,6 +639,15 @@ def cmd_bench_accuracy(mimic, args) -> int:
     return bench_accuracy.main(args)
 
 
+def cmd_bench_exprgen(mimic, args) -> int:
+    from mimic.addon.errors import InputError
+    try:
+        from training import bench_exprgen
+    except ImportError as exc:          # the installed extension ships no training/ folder
+        raise InputError(f"bench-exprgen needs the development checkout ({exc})") from None
+    return bench_exprgen.main(args)
+
+
 def cmd_build(mimic, args) -> int:
     packaging = _dev("packaging")
     packaging.build(Path(args.out), source=Path(args.source_dir).resolve(), split=not args.no_split,
@@ -359,6 +662,7 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         return {"track": cmd_track, "retarget": cmd_retarget, "bench": cmd_bench, "bench-accuracy": cmd_bench_accuracy,
+                "bench-exprgen": cmd_bench_exprgen, "character": cmd_character,
                 "build": cmd_build}[args.command](mimic, args)
     except MimicError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -8,7 +8,7 @@ from .registration import register_modules
 
 # registration order: property groups first (the settings need the row and target groups)
 MODULES = ("properties", "track_ops", "io_ops", "target_ops", "mapping_ops", "calibrate_ops",
-           "bake_ops", "preview_ops")
+           "bake_ops", "preview_ops", "character_ops")
 CLASSES: tuple = ()
 _unregister_classes = None
 
@@ -21,8 +21,9 @@ def register():
 
 
 def unregister():
-    from . import properties, track_ops
+    from . import character_ops, properties, track_ops
     track_ops.cancel_running()
+    character_ops.release()
     properties.detach()
     if _unregister_classes is not None:
         _unregister_classes()

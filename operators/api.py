@@ -18,10 +18,11 @@ from ..addon.io import tracks as tracks_mod
 from ..addon.errors import InputError
 from ..addon.methods.arkit.mapping import Mapping, load_preset
 from ..addon.tracking.pipeline import track_video
+from ..addon.retarget.filters import parse_strength
 from ..addon.retarget.core import RetargetOptions, method_class, methods, retarget as core_retarget
 from ..addon.io.tracks import Tracks
 
-__all__ = ["track", "load_tracks", "prepare", "build_method", "retarget", "retarget_many", "methods", "method_class"]
+__all__ = ["track", "load_tracks", "prepare", "build_method", "pose_library", "library_samples", "retarget", "retarget_many", "methods", "method_class", "add_audio"]
 
 
 def track(path: str | os.PathLike, *, estimator: str | None = None, fps: float | None = None,
@@ -69,20 +70,57 @@ def build_method(obj, character, method: str = "arkit", method_options: dict | N
 
     A learned method (``needs_library``) gets the character's pose library first, from the cache
     when valid (``cache_dir``, default Blender's user cache folder), otherwise built with progress;
-    ``landmarks``: {object name: landmark file} overrides the automatic landmarks."""
+    ``landmarks``: {object name: landmark file} overrides the landmarks stored on the object (custom
+    property ``mimic_landmarks``, set in the sidebar), which override the automatic ones."""
     cls = method_class(method)
     settings = cls.settings(method_options)
     state: dict = {"mapping": mapping, "obj": obj, "primary": primary, "progress": progress}
     if getattr(cls, "needs_library", False):
-        from .character_analysis import build_library, default_cache_dir
+        from .character_analysis import default_cache_dir
         cache = Path(cache_dir) if cache_dir else default_cache_dir()
-        mixtures = library_mixtures if library_mixtures is not None else settings.get(
-            "samples", method_class("exprgen").settings({})["samples"])
-        state["library"] = build_library(obj, character, cache_dir=cache,
-                                         landmarks=(landmarks or {}).get(obj.name), n_random=int(mixtures),
-                                         progress=progress)
+        state["library"] = pose_library(obj, character, method=method, method_options=method_options,
+                                        cache_dir=cache, landmarks=(landmarks or {}).get(obj.name),
+                                        samples=library_mixtures, progress=progress)[0]
         state["cache_dir"] = cache
     return cls.build(character, settings, **state)
+
+
+def library_samples(method: str = "exprgen", method_options: dict | None = None) -> int:
+    """Random mixtures in the pose library a learned method builds on (its ``samples`` option, else
+    ExprGen's: a C-MLP secondary's library is sampled as a primary's)."""
+    settings = method_class(method).settings(method_options)
+    return int(settings.get("samples", method_class("exprgen").settings({})["samples"]))
+
+
+def pose_library(obj, character=None, *, method: str = "exprgen", method_options: dict | None = None,
+                 cache_dir=None, landmarks=None, samples: int | None = None, renders: int = 0,
+                 progress: Callable | None = None, cancel: Callable[[], bool] | None = None, steps: bool = False):
+    """The pose library of mesh ``obj`` (``character``: its description, default ``describe(obj)``)
+    as a learned method builds it: from the cache when valid, else built (and saved atomically).
+
+    ``landmarks``: {name: vertex} or a landmark file; None uses the landmarks stored on the object
+    (custom property ``mimic_landmarks``, set in the sidebar) and, without them, finds them on a
+    front render. ``samples``: random mixtures (default ``library_samples(method, method_options)``);
+    ``renders``: thumbnails. Returns (PoseLibrary, its cache path); with ``steps`` a generator
+    instead (``character_analysis.library_steps``: yields per pose, returns the library) and the path.
+    """
+    from .character_analysis import default_cache_dir, drain, library_path, library_steps
+    from .landmarks import stored_vertices
+    from .scene_data import describe
+
+    obj = _object(obj)
+    if obj.type != "MESH":
+        raise InputError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh: a pose library samples a mesh's "
+                         f"shape keys and custom properties")
+    character = character if character is not None else describe(obj)
+    cache = Path(cache_dir) if cache_dir else default_cache_dir()
+    if landmarks is None:
+        landmarks = stored_vertices(obj)
+    n = int(samples) if samples is not None else library_samples(method, method_options)
+    path = library_path(obj, character, cache, landmarks, n_random=n)
+    gen = library_steps(obj, character, cache, landmarks, n_random=n, renders=int(renders), progress=progress,
+                        cancel=cancel)
+    return (gen, path) if steps else (drain(gen), path)
 
 
 def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | None = None, method: str = "arkit",
@@ -90,19 +128,26 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
              head_bone: str | None = None, head_object: str | None = None, frame_offset: float = 0.0, reduce: float | None = None,
              expressiveness: dict | None = None, clip_name: str | None = None, scene=None,
              cancel: Callable[[], bool] | None = None, method_options: dict | None = None,
-             built=None, **state) -> dict:
+             built=None, filter_strength: float | str | None = None, filter_params: dict | None = None,
+             timecode_start: str | None = None, audio: bool = False, **state) -> dict:
     """Bake one track onto one target object (a mesh with shape keys or an armature).
 
     ``method``: a name from ``methods()``; ``method_options``: that method's options by name
     (``method_class(method).options`` lists them; the same as the CLI flags and sidebar fields).
     ``mapping`` (arkit): a ``Mapping``, a preset JSON path, or None to auto-match by name.
     ``face``: the track id (default: the longest track). ``calibrate`` (arkit): "none", "auto" or a
-    0-based frame. ``filter``: "oneeuro", "kalman" or "none". ``head_bone`` / ``head_object``: what
+    0-based frame. ``filter``: "oneeuro", "kalman" or "none"; ``filter_strength``: a number (> 1 smooths
+    more, 0 not at all) or per region ``"mouth=0.5,brows=2"`` (regions mouth, brows, eyes, blink, head);
+    ``filter_params``: the filter's own parameters (``addon.retarget.filters``). ``timecode_start``: the
+    timecode of the scene's start frame; a Live Link CSV's keys then go where their timecodes say
+    (added to ``frame_offset``). ``head_bone`` / ``head_object``: what
     head rotation drives (default: a bone named like "Head" on an armature target; nothing on a
     mesh). ``built``: a method already built by ``prepare`` (not rebuilt). Keys go into a new
     Action named after the clip, at the scene's frame rate starting at the scene's start frame plus
-    ``frame_offset``. Returns the report (channels keyed, frames keyed, unmatched channels, frames
-    with no face).
+    ``frame_offset``. ``audio``: also put the source video's sound into the scene's sequencer as a
+    strip starting where the clip's first frame is keyed (``add_audio``; the report's ``audio`` is the
+    strip, or ``{"error": ...}`` when the source has no audio stream). Returns the report (channels
+    keyed, frames keyed, unmatched channels, frames with no face).
     """
     import bpy
     from .bake import bake
@@ -115,7 +160,12 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
         opts.setdefault("expressiveness", dict(expressiveness or {}))
     if built is None:
         _, _, built = prepare(target, mapping, head_bone, head_object, method=method, method_options=opts, **state)
-    options = RetargetOptions(method=method, filter=filter, frame_offset=frame_offset,
+    if timecode_start is not None:
+        frame_offset = frame_offset + timecode_offset(tracks, timecode_start, scene_fps(scene))
+    fparams = dict(filter_params or {})
+    if filter_strength is not None and filter != "none":
+        fparams.update(parse_strength(filter_strength))
+    options = RetargetOptions(method=method, filter=filter, filter_params=fparams, frame_offset=frame_offset,
                               start_frame=scene.frame_start, method_options=opts)
     curves = core_retarget(tracks, built, track_id=face, options=options, scene_fps=scene_fps(scene))
     clip = clip_name or Path(tracks.source).stem or "mimic"
@@ -124,7 +174,33 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
     report["actions"] = [a.name for a in record.actions]
     report["keys"] = record.keys
     report["cancelled"] = record.cancelled
+    if audio and not record.cancelled:
+        try:
+            report["audio"] = add_audio(tracks.source, scene=scene, frame_start=scene.frame_start + frame_offset)
+        except InputError as exc:
+            report["audio"] = {"error": str(exc)}
     return report
+
+
+def add_audio(video: str | os.PathLike, scene=None, frame_start: float | None = None) -> dict:
+    """Add ``video``'s audio to ``scene`` (default: the current one) as a sound strip starting at
+    scene frame ``frame_start`` (default: the scene's start frame, where a bake with no frame offset
+    puts the clip's first frame). Re-adding the same file moves its strip. Returns ``{"strip",
+    "frame_start", "channel", "samplerate", "channels", "replaced"}``; raises ``InputError`` (a
+    ``NoAudioError``: "... has no audio stream") when there is no sound to add."""
+    from .audio import add_audio as _add
+    return _add(video, scene, frame_start)
+
+
+def timecode_offset(tracks: Tracks, timecode_start: str, fps: float) -> float:
+    """Scene frames to add so each key lands where its timecode says, the scene's start frame being
+    ``timecode_start`` (``HH:MM:SS:FF`` at ``fps``, or drop-frame ``HH:MM:SS;FF``)."""
+    start = getattr(tracks, "start_time", None)
+    if start is None:
+        raise InputError(f"{tracks.source} has no start timecode (only Live Link Face CSVs have one); "
+                         f"align it with frame_offset instead")
+    scene_start = livelink.timecode_seconds(timecode_start, fps)
+    return round((start - scene_start) * fps, 6)
 
 
 def retarget_many(tracks: Tracks, pairs: Iterable[tuple[int | None, object]], **options) -> list[dict]:

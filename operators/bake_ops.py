@@ -18,8 +18,8 @@ from bpy.types import Operator
 from ..addon.retarget import cliprange
 from ..addon.errors import InputError
 from ..addon.progress import Progress
-from ..addon.retarget.core import TargetCurves, retarget as core_retarget
-from . import api, convert, state
+from ..addon.retarget.core import TargetCurves, method_class, retarget as core_retarget
+from . import api, audio, convert, state
 from .bake import BakeRecord, bake_steps
 from .common import refuse, report_error, report_status, tracks_ready
 from .progress_ui import ProgressDisplay
@@ -56,6 +56,8 @@ class BakeJob:
     def __init__(self, plans: list[BakePlan], clip: str, reduce: float | None = None):
         self.plans, self.clip, self.reduce = plans, clip, reduce
         self.record = BakeRecord()
+        self.audio_source, self.audio_start = None, 0.0     # set by from_scene when audio is wanted
+        self.audio_line = ""
         self.total = sum(len(p.curves.controls) for p in plans)
         self.frames = sum(len(p.curves.frames) * len(p.curves.controls) for p in plans)
         self.done = 0
@@ -72,7 +74,13 @@ class BakeJob:
         fps = scene_fps(scene)
         start, end = cliprange.resolve(tracks.frame_count, s.range_start if s.use_range else 0,
                                        s.range_end if s.use_range else None)
-        offset = cliprange.retarget_offset(tracks.times, start, fps, s.frame_offset)
+        if getattr(s, "use_timecode_start", False) and tracks.kind == "livelink":
+            # keys where their timecodes fall (the range only trims): clip time 0 at its own timecode
+            offset = s.frame_offset + api.timecode_offset(tracks, s.timecode_start, fps)
+            shift = offset + float(tracks.times[start]) * fps
+        else:                                   # the range's first frame at the scene start + Frame Offset
+            offset = cliprange.retarget_offset(tracks.times, start, fps, s.frame_offset)
+            shift = float(s.frame_offset)
         plans = []
         built = {}
         for item in sorted(items, key=lambda i: i.method == "cmlp"):   # primaries before their secondaries
@@ -87,18 +95,31 @@ class BakeJob:
                 if primary is None:
                     raise InputError(f"C-MLP target '{item.object.name}': its primary '{item.primary.name}' "
                                      f"must be a target driven by ExprGen")
-            method = api.build_method(item.object, character, item.method, options.method_options, mapping=mapping,
+            method = api.build_method(item.object, character, item.method,
+                                      options.settings(method_class(item.method)), mapping=mapping,
                                       primary=primary)
             built[item.object.name] = method
             curves = core_retarget(tracks, method, track_id=None if item.track_id < 0 else item.track_id,
                                    options=options, scene_fps=fps)
             if s.use_range:
-                first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start,
-                                                     s.frame_offset)
+                first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start, shift)
                 curves = cliprange.trim_curves(curves, first, last, (start, end))
             missing = convert.missing_targets(mapping, character) if mapping is not None else []
             plans.append(BakePlan(item.object.name, curves, missing))
-        return cls(plans, Path(tracks.source).stem or "mimic", convert.reduce_tolerance(s))
+        job = cls(plans, Path(tracks.source).stem or "mimic", convert.reduce_tolerance(s))
+        if getattr(s, "add_audio", False) and audio.wants_audio(tracks):
+            job.audio_source, job.audio_start = tracks.source, scene.frame_start + offset
+        return job
+
+    def add_audio(self, scene) -> None:
+        """After a finished bake: the clip's sound as a strip where its first frame is keyed."""
+        if self.audio_source is None or not self.finished:
+            return
+        try:
+            added = audio.add_audio(self.audio_source, scene, self.audio_start)
+            self.audio_line = f"audio from frame {added['frame_start']:g}"
+        except InputError as exc:
+            self.audio_line = str(exc)
 
     def _iterate(self):
         for plan in self.plans:
@@ -160,11 +181,14 @@ class BakeJob:
             text = f"{plan.target}: {len(rep['channels_keyed'])} channels × {rep['frames_keyed']} frames"
             if rep.get("neutral_frame") is not None:
                 text += f", neutral frame {rep['neutral_frame']}"
+            if rep.get("mirrored"):
+                text += f", {len(rep['mirrored'])} mirrored names matched by side"
             if plan.missing:
                 text += f", missing controls {', '.join(convert.short_name(k) for k in plan.missing[:6])}"
             parts.append(text)
         keys = f", {self.record.keys} keys" if self.record.keys else ""
-        return f"Baked '{self.clip}' — " + "; ".join(parts) + keys
+        sound = f"; {self.audio_line}" if self.audio_line else ""
+        return f"Baked '{self.clip}' — " + "; ".join(parts) + keys + sound
 
 
 class MIMIC_OT_bake(Operator):
@@ -187,6 +211,7 @@ class MIMIC_OT_bake(Operator):
     def execute(self, context):
         try:
             job = BakeJob.from_scene(context.scene, self.target).run()
+            job.add_audio(context.scene)
         except Exception as exc:
             return report_error(self, exc, "Bake failed")
         return report_status(self, context, job.summary())
@@ -215,6 +240,7 @@ class MIMIC_OT_bake(Operator):
             self.display.update(context, self.job.progress())
             if finished:
                 self.display.end(context)
+                self.job.add_audio(context.scene)
                 return report_status(self, context, self.job.summary())
             return {'RUNNING_MODAL'}
         return {'PASS_THROUGH'} if event.type in NAVIGATION else {'RUNNING_MODAL'}

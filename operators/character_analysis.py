@@ -177,17 +177,59 @@ def _iter_poses(obj, controls, values, cancel=None, progress=None, stage="evalua
         bpy.context.evaluated_depsgraph_get().update()
 
 
-def evaluate_poses(obj, controls: Sequence[Control], values: np.ndarray, vertex_ids=None,
-                   progress=None, cancel: Callable[[], bool] | None = None) -> np.ndarray:
-    """(P, len(vertex_ids), 3) float32 object-space positions of ``vertex_ids`` (all if None) of
-    mesh ``obj`` at each row of ``values`` (P, C). Control values are restored afterwards."""
+def drain(steps):
+    """Run a ``*_steps`` generator to its end and return its return value."""
+    while True:
+        try:
+            next(steps)
+        except StopIteration as stop:
+            return stop.value
+
+
+def evaluate_steps(obj, controls: Sequence[Control], values: np.ndarray, vertex_ids=None,
+                   progress=None, cancel: Callable[[], bool] | None = None):
+    """``evaluate_poses`` as a generator: yields after each pose, returns the positions; closing it
+    early restores the control values."""
     values = np.asarray(values, np.float32).reshape(-1, len(controls))
     ids = None if vertex_ids is None else np.asarray(vertex_ids, np.int64)
     count = len(obj.data.vertices) if ids is None else len(ids)
     out = np.empty((len(values), count, 3), np.float32)
-    for p, co in _iter_poses(obj, controls, values, cancel, progress):
-        out[p] = co if ids is None else co[ids]
+    poses = _iter_poses(obj, controls, values, cancel, progress)
+    try:
+        for p, co in poses:
+            out[p] = co if ids is None else co[ids]
+            yield
+    finally:
+        poses.close()
     return out
+
+
+def evaluate_poses(obj, controls: Sequence[Control], values: np.ndarray, vertex_ids=None,
+                   progress=None, cancel: Callable[[], bool] | None = None) -> np.ndarray:
+    """(P, len(vertex_ids), 3) float32 object-space positions of ``vertex_ids`` (all if None) of
+    mesh ``obj`` at each row of ``values`` (P, C). Control values are restored afterwards."""
+    return drain(evaluate_steps(obj, controls, values, vertex_ids, progress, cancel))
+
+
+def rig_digest(obj) -> str:
+    """sha256 of what the controls do: every shape key's coordinates, its relative key and vertex
+    group, the drivers' expressions and the modifiers' settings (a re-sculpted key, a new driver or
+    a changed modifier rebuilds the pose library)."""
+    import hashlib
+    h = hashlib.sha256()
+    keys = obj.data.shape_keys if obj.type == "MESH" else None
+    if keys is not None:
+        co = np.empty(len(obj.data.vertices) * 3, np.float32)
+        for kb in keys.key_blocks:
+            kb.data.foreach_get("co", co)
+            h.update(np.round(co, 6).tobytes())
+            h.update(f"{kb.relative_key.name}|{kb.vertex_group}|{kb.interpolation}".encode())
+        ad = keys.animation_data
+        for d in (ad.drivers if ad is not None else ()):
+            h.update(f"{d.data_path}[{d.array_index}]={d.driver.type}:{d.driver.expression}".encode())
+    for m in obj.modifiers:
+        h.update(f"{m.type}:{m.name}:{m.show_viewport}".encode())
+    return h.hexdigest()
 
 
 def rest_positions(obj) -> np.ndarray:
@@ -207,6 +249,12 @@ def face_region(obj, controls: Sequence[Control], landmark_ids=(), fraction: flo
     """Sorted int32 vertex ids that some control moves by more than ``fraction`` × head size
     (judged on ``values`` or, by default, each control alone at both ends of its range), plus the
     landmark vertices (ids < 0 ignored)."""
+    return drain(face_region_steps(obj, controls, landmark_ids, fraction, values, progress, cancel))
+
+
+def face_region_steps(obj, controls: Sequence[Control], landmark_ids=(), fraction: float = REGION_FRACTION,
+                      values: np.ndarray | None = None, progress=None, cancel=None):
+    """``face_region`` as a generator (yields after each pose, returns the ids)."""
     neutral = lib.neutral_values(controls)
     if values is None:
         rows = [neutral]
@@ -220,13 +268,18 @@ def face_region(obj, controls: Sequence[Control], landmark_ids=(), fraction: flo
     values = np.asarray(values, np.float32)
     base = None
     moved = None
-    for p, co in _iter_poses(obj, controls, np.vstack([neutral[None], values]), cancel, progress,
-                             "finding the face region"):
-        if p == 0:
-            base = co.copy()
-            moved = np.zeros(len(co), np.float32)
-        else:
-            np.maximum(moved, np.sqrt(((co - base) ** 2).sum(axis=1)), out=moved)
+    poses = _iter_poses(obj, controls, np.vstack([neutral[None], values]), cancel, progress,
+                        "finding the face region")
+    try:
+        for p, co in poses:
+            if p == 0:
+                base = co.copy()
+                moved = np.zeros(len(co), np.float32)
+            else:
+                np.maximum(moved, np.sqrt(((co - base) ** 2).sum(axis=1)), out=moved)
+            yield
+    finally:
+        poses.close()
     ids = np.nonzero(moved > fraction * head_size(base))[0]
     extra = np.asarray([i for i in landmark_ids if i >= 0], np.int64)
     return np.union1d(ids, extra).astype(np.int32)
@@ -279,7 +332,20 @@ def _stage(obj, size: int, samples: int):
 
     frame = front_frame(obj)
     created_objects, created_data = [], []
+    had_results = {i.name for i in bpy.data.images if i.type == "RENDER_RESULT"}
     try:
+        # render only the character's own objects (its top-most parent and all under it): another
+        # character standing in front of it (both at the origin) would give the other's landmarks
+        root = obj
+        while root.parent is not None:
+            root = root.parent
+        keep = {root.name, *(c.name for c in root.children_recursive)}
+        for other in scene.objects:
+            if other.name not in keep and not other.hide_render:
+                try:
+                    setv(other, "hide_render", True)
+                except (AttributeError, TypeError, RuntimeError):   # linked, not editable
+                    pass
         cam_data = bpy.data.cameras.new("MimicAnalysisCamera")
         created_data.append(cam_data)
         cam_data.type = "ORTHO"
@@ -332,6 +398,8 @@ def _stage(obj, size: int, samples: int):
             bpy.data.objects.remove(o, do_unlink=True)
         for d in created_data:
             (bpy.data.cameras if isinstance(d, bpy.types.Camera) else bpy.data.lights).remove(d)
+        for img in [i for i in bpy.data.images if i.type == "RENDER_RESULT" and i.name not in had_results]:
+            bpy.data.images.remove(img)   # the "Render Result" our render created
 
 
 def _render_to_array(path: str) -> np.ndarray:
@@ -348,6 +416,13 @@ def _render_to_array(path: str) -> np.ndarray:
 def render_poses(obj, controls: Sequence[Control], values: np.ndarray, indices: Sequence[int],
                  size: int = 128, samples: int = 8, cancel=None, progress=None) -> np.ndarray:
     """(len(indices), size, size, 3) uint8 RGB renders of ``values[indices]`` (front, auto-framed)."""
+    return drain(render_steps(obj, controls, values, indices, size, samples, cancel, progress))
+
+
+def render_steps(obj, controls: Sequence[Control], values: np.ndarray, indices: Sequence[int],
+                 size: int = 128, samples: int = 8, cancel=None, progress=None):
+    """``render_poses`` as a generator (yields after each render; closing it early restores the
+    scene and the control values)."""
     values = np.asarray(values, np.float32).reshape(-1, len(controls))
     out = np.zeros((len(indices), size, size, 3), np.uint8)
     setter = _Setter(controls)
@@ -359,6 +434,7 @@ def render_poses(obj, controls: Sequence[Control], values: np.ndarray, indices: 
                 setter.write(values[int(p)])
                 img = _render_to_array(os.path.join(tmp, f"pose{k}.png"))
                 out[k] = img[:, :, ::-1]
+                yield
     finally:
         setter.restore()
     return out
@@ -596,8 +672,23 @@ def build_library(obj, character: Character, cache_dir: str | Path | None = None
 
     ``landmarks``: {name: vertex} or a landmark file path; None finds them with ``auto_landmarks``
     (when that finds no face the library is built without landmarks, noted in its metadata).
-    ``renders``: how many thumbnails to render (neutral first, then each control at full).
+    ``renders``: how many thumbnails to render (neutral first, then each control at full). They are
+    not part of the cache key: a cached library with fewer thumbnails gets them added (and saved),
+    one with at least as many is returned as it is.
     """
+    return drain(library_steps(obj, character, cache_dir, landmarks, n_random, renders, seed, pairs, controls,
+                               render_size, progress, cancel))
+
+
+def library_path(obj, character: Character, cache_dir: str | Path | None = None,
+                 landmarks: dict | str | Path | None = None, n_random: int = 64, seed: int = 0,
+                 pairs: Sequence[tuple[int, int]] | None = None,
+                 controls: Sequence[Control] | None = None) -> Path:
+    """Where ``build_library`` with these arguments keeps its library (whether or not it exists yet)."""
+    return _library_key(obj, character, cache_dir, landmarks, n_random, seed, pairs, controls)[0]
+
+
+def _library_key(obj, character, cache_dir, landmarks, n_random, seed, pairs, controls):
     controls = list(expression_controls(character) if controls is None else controls)
     if not controls:
         raise InputError(f"'{obj.name}' has no shape keys or custom properties to build a pose library from")
@@ -608,23 +699,51 @@ def build_library(obj, character: Character, cache_dir: str | Path | None = None
         given = lib.load_landmarks(landmarks, nverts)
     elif landmarks is not None:
         given = lib.validate_landmarks(dict(landmarks), nverts)
-    extra = f"n_random={n_random};seed={seed};pairs={list(pairs or [])};renders={renders}x{render_size};" \
+    extra = f"n_random={n_random};seed={seed};pairs={list(pairs or [])};" \
             f"landmarks={sorted(given.items()) if given is not None else 'auto'}"
-    h = lib.character_hash(rest_positions(obj), len(obj.data.polygons), controls, extra)
-    path = lib.cache_path(cache_dir, obj.name, h)
+    h = lib.character_hash(rest_positions(obj), len(obj.data.polygons), controls, extra + ";" + rig_digest(obj))
+    return lib.cache_path(cache_dir, obj.name, h), h, controls, given
+
+
+def _thumbnail_count(library: lib.PoseLibrary, size: int) -> int:
+    t = library.thumbnails
+    return 0 if t is None or t.ndim != 4 or t.shape[1] != size else int(len(t))
+
+
+def library_steps(obj, character: Character, cache_dir: str | Path | None = None,
+                  landmarks: dict | str | Path | None = None, n_random: int = 64, renders: int = 0,
+                  seed: int = 0, pairs: Sequence[tuple[int, int]] | None = None,
+                  controls: Sequence[Control] | None = None, render_size: int = 96,
+                  progress=None, cancel=None):
+    """``build_library`` as a generator: yields after each evaluated pose, render and stage, returns
+    the ``PoseLibrary`` (``StopIteration.value``; ``drain`` runs it). Closing it early (a modal
+    operator's Esc) restores every control value and scene setting and writes no file."""
+    if obj.type != "MESH":
+        raise InputError(f"'{obj.name}' is a {obj.type.lower()}, not a mesh")
+    path, h, controls, given = _library_key(obj, character, cache_dir, landmarks, n_random, seed, pairs, controls)
+    nverts = len(obj.data.vertices)
     if path.exists():
         try:
             cached = lib.PoseLibrary.load(path)
-            if cached.character_hash == h:
-                return cached
         except InputError:
-            pass
+            cached = None
+        if cached is not None and cached.character_hash == h:
+            if renders <= _thumbnail_count(cached, render_size):
+                return cached
+            thumb_idx = _thumbnail_indices(cached.values, renders)
+            cached.thumbnails = yield from render_steps(obj, controls, cached.values, thumb_idx, size=render_size,
+                                                        cancel=cancel, progress=progress)
+            cached.thumbnail_poses = thumb_idx
+            cached.save(path)
+            return cached
     t0 = time.perf_counter()
     notes = []
     if given is not None:
         ids = lib.landmark_array(given)
         conf = np.where(ids >= 0, 1.0, 0.0).astype(np.float32)
     else:
+        _check_cancel(cancel, progress, "finding landmarks", 0, 1, t0)
+        yield
         try:
             found = auto_landmarks(obj, controls=controls)
             ids, conf = found.ids(), found.confidences()
@@ -633,9 +752,10 @@ def build_library(obj, character: Character, cache_dir: str | Path | None = None
             notes.append(str(exc))
             ids = np.full(len(lib.LANDMARK_NAMES), -1, np.int32)
             conf = np.zeros(len(lib.LANDMARK_NAMES), np.float32)
+        yield
     values = lib.sample_poses(controls, n_random, seed, pairs=pairs)
-    region = face_region(obj, controls, ids, cancel=cancel, progress=progress)
-    pos = evaluate_poses(obj, controls, values, region, progress=progress, cancel=cancel)
+    region = yield from face_region_steps(obj, controls, ids, cancel=cancel, progress=progress)
+    pos = yield from evaluate_steps(obj, controls, values, region, progress=progress, cancel=cancel)
     column = {int(v): k for k, v in enumerate(region)}
     lm = np.full((len(values), len(lib.LANDMARK_NAMES), 3), np.nan, np.float32)
     for j, v in enumerate(ids):
@@ -644,7 +764,8 @@ def build_library(obj, character: Character, cache_dir: str | Path | None = None
     thumbs = thumb_idx = None
     if renders > 0:
         thumb_idx = _thumbnail_indices(values, renders)
-        thumbs = render_poses(obj, controls, values, thumb_idx, size=render_size, cancel=cancel, progress=progress)
+        thumbs = yield from render_steps(obj, controls, values, thumb_idx, size=render_size, cancel=cancel,
+                                         progress=progress)
     library = lib.PoseLibrary(
         keys=[c.key for c in controls], values=values, landmarks=lm, region=pos.astype(np.float16),
         region_ids=region, neutral=pos[0], landmark_ids=ids, landmark_confidence=conf,
@@ -652,5 +773,7 @@ def build_library(obj, character: Character, cache_dir: str | Path | None = None
         metadata=lib.new_metadata(h, object=obj.name, vertex_count=nverts, n_random=n_random, seed=seed,
                                   build_seconds=round(time.perf_counter() - t0, 3), notes=notes,
                                   ranges=[[float(c.minimum), float(c.maximum)] for c in controls]))
+    if cancel is not None and cancel():
+        raise Cancelled("cancelled")
     library.save(path)
     return library

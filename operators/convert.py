@@ -34,7 +34,8 @@ def mapping_from_rows(item, character: Character) -> Mapping | None:
     if not len(item.rows):
         return None
     mapping = Mapping(unmatched_sources=[n.name for n in item.unmatched_sources],
-                      unmatched_targets=[n.name for n in item.unmatched_targets])
+                      unmatched_targets=[n.name for n in item.unmatched_targets],
+                      mirrored=[n.name for n in getattr(item, "mirrored", ())])
     for r in item.rows:
         target = _rekey(r.target, character)
         mapping.rows.append(MappingRow(
@@ -76,6 +77,9 @@ def set_unmatched(item, mapping: Mapping) -> None:
     item.unmatched_targets.clear()
     for name in mapping.unmatched_targets:
         item.unmatched_targets.add().name = name
+    item.mirrored.clear()
+    for note in mapping.mirrored:
+        item.mirrored.add().name = note
 
 
 def calibration(settings) -> str | int:

@@ -32,7 +32,11 @@ def summary(mapping: Mapping, obj_name: str) -> str:
     """``"N channels matched, M unmatched: a, b"`` (controls of the target; none unmatched: no list)."""
     n, missing = len(mapping.targets()), mapping.unmatched_targets
     text = f"{n} channel{'s' if n != 1 else ''} matched, {len(missing)} unmatched"
-    return text + (f": {_names(missing, obj_name)}" if missing else "")
+    text += f": {_names(missing, obj_name)}" if missing else ""
+    if mapping.mirrored:
+        text += f"; {len(mapping.mirrored)} named for the other side (matched by geometry): " + ", ".join(
+            convert.short_name(note.split(": ", 1)[0], obj_name) for note in mapping.mirrored[:LISTED])
+    return text
 
 
 def _target_object(context):

@@ -147,13 +147,19 @@ class MIMIC_PG_target(PropertyGroup):
     active_row: IntProperty(name="Active Row", default=0)
     unmatched_sources: CollectionProperty(type=PropertyGroup, description="Tracked channels no row uses")
     unmatched_targets: CollectionProperty(type=PropertyGroup, description="Controls no row drives")
+    mirrored: CollectionProperty(type=PropertyGroup, description="Controls matched to the other side's "
+                                 "channel because their geometry contradicts their name")
 
 
 class MIMIC_PG_tracked(PropertyGroup):
     """What the last tracking (or Live Link import) produced; the data are in ``state.py``'s cache."""
     source: StringProperty(name="Source", description="Tracked video, image folder or Live Link CSV")
     kind: StringProperty(name="Kind")
-    frames: IntProperty(name="Frames", min=0)
+    frames: IntProperty(name="Frames", min=0, description="Frames decoded (what was tracked)")
+    declared_frames: IntProperty(name="Declared Frames", min=0,
+                                 description="Frame count the video container claims (0: unknown); often "
+                                             "wrong, the decoded count is what is baked")
+    start_timecode: StringProperty(name="Start Timecode", description="A Live Link CSV's first Timecode")
     faces: IntProperty(name="Faces", min=0, description="Faces (tracks) found")
     track_ids: StringProperty(name="Track IDs")
     fps: FloatProperty(name="FPS", min=0.0)
@@ -175,6 +181,12 @@ class MIMIC_PG_settings(PropertyGroup):
                             default=_DEFAULT_ESTIMATOR,
                             description="How facial expression coefficients are estimated")
     tracked: PointerProperty(type=MIMIC_PG_tracked)
+    use_timecode_start: BoolProperty(name="Align Timecode", default=False,
+                                     description="Place a Live Link CSV's keys where their timecodes fall, the "
+                                                 "scene's start frame being the Scene Start timecode")
+    timecode_start: StringProperty(name="Scene Start", default="00:00:00:00",
+                                   description="Timecode of the scene's start frame (HH:MM:SS:FF at the scene's "
+                                               "frame rate, or drop-frame HH:MM:SS;FF)")
     # targets
     targets: CollectionProperty(type=MIMIC_PG_target)
     active_target: IntProperty(name="Active Target", default=0)
@@ -193,6 +205,9 @@ class MIMIC_PG_settings(PropertyGroup):
                                                "within 5 %; higher: steadier; 0: unfiltered)")
     frame_offset: IntProperty(name="Frame Offset", default=0,
                               description="Scene frames added to every key (0: the clip starts at the scene start)")
+    add_audio: BoolProperty(name="Add Audio", default=True,
+                            description="After baking a video, put its sound into the scene as a sound strip "
+                                        "starting where the keys start, for lip-sync playback")
     use_reduce: BoolProperty(name="Reduce Keys", default=False,
                              description="Keep only the keys needed to stay within the tolerance")
     reduce_tolerance: FloatProperty(name="Tolerance", default=0.005, min=0.0, soft_max=0.1, precision=4,

@@ -54,6 +54,95 @@ def _pick_bone(arm: bpy.types.Object, wanted: str | None, candidates) -> str:
     return ""
 
 
+SIDE_SHARE = 0.5     # |sum(d*x)| / sum(d*|x|) above this: the displacement is clearly on one side
+BONE_SIDE = 0.002    # a bone head this far off the mid-plane (share of the rig's extent) has a side
+
+
+def _side(value: float, limit: float) -> str:
+    return "L" if value > limit else "R" if value < -limit else ""
+
+
+def _coords(kb, n: int) -> np.ndarray:
+    co = np.empty(3 * n, np.float32)
+    kb.data.foreach_get("co", co)
+    return co.reshape(n, 3).astype(np.float64)
+
+
+def _group_weights(mesh_obj, group_name: str, n: int) -> np.ndarray | None:
+    group = mesh_obj.vertex_groups.get(group_name)
+    if group is None:
+        return None
+    w = np.zeros(n)
+    for v in mesh_obj.data.vertices:
+        for g in v.groups:
+            if g.group == group.index:
+                w[v.index] = g.weight
+    return w
+
+
+def shape_key_sides(obj) -> dict[str, str]:
+    """Shape key name -> the side its displacement lies on: "L" (+X in object space, the character's
+    left when it faces -Y), "R" (-X) or "" (both sides, the mid-plane, or no displacement).
+
+    The displacement is each key's offset from its relative key (weighted by its vertex group, if
+    any); the side is that of the displacement-weighted mean x when it is clearly off the mid-plane
+    (x = 0): ``|sum(d x)| > SIDE_SHARE * sum(d |x|)``."""
+    key = obj.data.shape_keys
+    n = len(obj.data.vertices)
+    if key is None or not n:
+        return {}
+    ref_name = key.reference_key.name
+    ref = _coords(key.reference_key, n)
+    size = float(np.ptp(ref, axis=0).max()) or 1.0
+    x = ref[:, 0]
+    out = {}
+    for kb in key.key_blocks:
+        if kb.name == ref_name:
+            continue
+        rel_kb = kb.relative_key
+        rel = ref if rel_kb is None or rel_kb.name in (ref_name, kb.name) else _coords(rel_kb, n)
+        d = np.linalg.norm(_coords(kb, n) - rel, axis=1)
+        if kb.vertex_group:
+            w = _group_weights(obj, kb.vertex_group, n)
+            if w is not None:
+                d = d * w
+        if d.max() < 1e-6 * size:
+            out[kb.name] = ""
+            continue
+        total = float((d * np.abs(x)).sum())
+        out[kb.name] = _side(float((d * x).sum()) / total, SIDE_SHARE) if total > 0 else ""
+    return out
+
+
+def bone_sides(arm) -> dict[str, str]:
+    """Pose bone name -> the side of its head in armature space ("L": +X, "R": -X, "": mid-plane)."""
+    bones = arm.data.bones
+    if not len(bones):
+        return {}
+    heads = np.array([b.head_local for b in bones], float)
+    tails = np.array([b.tail_local for b in bones], float)
+    extent = float(np.ptp(np.vstack([heads, tails]), axis=0).max()) or 1.0
+    return {b.name: _side(float(h[0]), BONE_SIDE * extent) for b, h in zip(bones, heads)}
+
+
+def _measure_sides(obj, controls: list[Control]) -> dict[str, str]:
+    """``Character.measured_sides``: shape keys by displacement, bone channels and pose-bone
+    properties by the bone's head; object custom properties are not measured (left out)."""
+    keys = shape_key_sides(obj) if obj.type == "MESH" else {}
+    bones = bone_sides(obj) if obj.type == "ARMATURE" else {}
+    out = {}
+    for c in controls:
+        if c.object != obj.name:
+            continue
+        if c.kind == SHAPE_KEY and c.name in keys:
+            out[c.key] = keys[c.name]
+        elif c.kind == BONE and c.name in bones:
+            out[c.key] = bones[c.name]
+        elif c.kind == PROPERTY and c.bone and c.bone in bones:
+            out[c.key] = bones[c.bone]
+    return out
+
+
 def describe(obj: bpy.types.Object, head_bone: str | None = None, head_object: str | None = None) -> Character:
     """The ``Character`` for one target object: its shape keys, custom properties and, for an
     armature, its pose bones' custom properties and the head / eye bones (named or auto-found).
@@ -96,6 +185,7 @@ def describe(obj: bpy.types.Object, head_bone: str | None = None, head_object: s
     char.controls = controls
     if not controls:
         raise InputError(f"target '{obj.name}' has no shape keys, custom properties or head bone to animate")
+    char.measured_sides = _measure_sides(obj, controls)
     return char
 
 

@@ -75,8 +75,16 @@ class MIMIC_PT_source(_MimicPanel, Panel):
             col.label(text=Path(t.source).name, icon="FILE_MOVIE" if t.kind == "video" else "FILE")
             faces = f"{t.faces} face{'s' if t.faces != 1 else ''}" + (f" (ids {t.track_ids})" if t.faces > 1 else "")
             col.label(text=f"{t.frames} frames at {t.fps:g} fps, {faces}")
+            if t.declared_frames and t.declared_frames != t.frames:
+                col.label(text=f"{t.frames} decoded, {t.declared_frames} declared by the container",
+                          icon="INFO")
+            if t.start_timecode:
+                col.label(text=f"Starts at timecode {t.start_timecode}")
             if not state.has_tracks(context.scene):
                 col.label(text="Tracks file missing: track again", icon="ERROR")
+        sub = _switched(layout, s, "use_timecode_start", "Timecode", text="Align to Timecode")
+        sub.active = s.use_timecode_start and t.kind == "livelink"
+        sub.prop(s, "timecode_start")
         sub = _switched(layout, s, "use_range", "Bake Range", text="Part of the Clip")
         sub.prop(s, "range_start")
         sub.prop(s, "range_end")
@@ -108,6 +116,119 @@ class MIMIC_PT_targets(_MimicPanel, Panel):
         if item.method == "cmlp":
             layout.prop(item, "primary")
         draw_method_options(layout, item)
+
+
+LEARNED = ("exprgen", "cmlp")
+
+
+def _landmark_source(record) -> str:
+    if record is None:
+        return "Landmarks: automatic (found when the library is built)"
+    how = {"auto": "found automatically", "file": f"from {Path(record.get('file', 'a file')).name}",
+           "manual": "set by hand"}.get(record["source"], record["source"])
+    manual = f", {len(record['manual'])} set by hand" if record["manual"] and record["source"] != "manual" else ""
+    return f"Landmarks: {how}{manual}"
+
+
+def _draw_character(layout, obj, method: str, full: bool) -> None:
+    """One character's box in the Character panel: landmarks, library (thumbnails), training."""
+    from ..operators import character_ops, landmarks
+    box = layout.box()
+    box.label(text=f"{obj.name} ({method_class(method).label})",
+              icon="OUTLINER_OB_MESH" if obj.type == "MESH" else "ERROR")
+    if obj.type != "MESH":
+        box.label(text="ExprGen and C-MLP need a mesh", icon="ERROR")
+        return
+    entry = character_ops.info(obj)
+    library = entry.library if entry is not None else None
+    try:
+        record = landmarks.stored(obj)
+        rows = landmarks.status(obj, library)
+    except Exception as exc:                   # a broken custom property: say so, draw the buttons
+        box.label(text=str(exc), icon="ERROR")
+        record, rows = None, []
+    col = box.column(align=True)
+    col.label(text=_landmark_source(record), icon="EMPTY_AXIS")
+    weak = set(landmarks.unreliable(rows))
+    known = [r for r in rows if r[1] is not None]
+    if known:
+        col.label(text=f"{len(known) - len(weak & {r[0] for r in known})} of {len(rows)} reliable")
+    for name, vertex, conf, how in rows if (full and known) else [r for r in rows if r[0] in weak and known]:
+        line = col.row(align=True)
+        line.alert = name in weak
+        text = "missing" if vertex is None else f"{vertex}  " + ("set" if how == "manual" else
+                                                                 "file" if how == "file" else
+                                                                 f"{conf:.2f}" if conf is not None else "")
+        line.label(text=name.replace("_", " "), icon="ERROR" if name in weak else "DOT")
+        line.label(text=text)
+    row = box.row(align=True)
+    row.operator("mimic.landmarks_find", text="Find", icon="VIEWZOOM").object_name = obj.name
+    row.operator_menu_enum("mimic.landmark_set", "landmark", text="Set Landmark", icon="VERTEXSEL")
+    shown = bool(landmarks.markers(obj))
+    op = row.operator("mimic.landmarks_show", text="", icon="HIDE_OFF" if not shown else "HIDE_ON",
+                      depress=shown)
+    op.object_name, op.show = obj.name, not shown
+    row = box.row(align=True)
+    row.operator("mimic.landmarks_load", text="Load File", icon="FILEBROWSER").object_name = obj.name
+    row.operator("mimic.landmarks_save", text="Save File", icon="FILE_TICK").object_name = obj.name
+    row.operator("mimic.landmarks_clear", text="", icon="X").object_name = obj.name
+    box.operator("mimic.library_build", icon="RENDER_STILL").object_name = obj.name
+    if library is not None:
+        col = box.column(align=True)
+        how = "from the cache" if entry.cached else f"built in {entry.seconds:.1f} s"
+        col.label(text=f"{library.pose_count} poses × {len(library.keys)} controls, {how}", icon="CHECKMARK")
+        col.label(text=entry.path.name if entry.path else "")
+        if entry.icons:
+            grid = box.grid_flow(row_major=True, columns=4, even_columns=True, even_rows=True, align=True)
+            for icon in entry.icons:
+                grid.template_icon(icon_value=icon, scale=3.0)
+    else:
+        box.label(text="No pose library built in this session", icon="INFO")
+    box.operator("mimic.character_train", icon="SHADERFX").object_name = obj.name
+    rep = (entry.train.get("exprgen") or entry.train.get("cmlp")) if entry is not None and entry.train else None
+    if rep:
+        col = box.column(align=True)
+        loss = rep.get("validation_loss")
+        col.label(text=("Model from the cache" if rep.get("cached") else "Model trained") +
+                  (f", validation loss {loss:.3f}" if isinstance(loss, float) else ""), icon="CHECKMARK")
+
+
+class MIMIC_PT_character(_MimicPanel, Panel):
+    """The learned methods' per-character set-up: landmarks, pose library, training (ExprGen / C-MLP)."""
+    bl_idname = "MIMIC_PT_character"
+    bl_label = "Character"
+
+    @classmethod
+    def poll(cls, context):
+        if not super().poll(context):
+            return False
+        item = active_target(context.scene)
+        return item is not None and item.object is not None and item.method in LEARNED
+
+    def draw(self, context):
+        s = context.scene.mimic
+        layout = self.layout
+        item = active_target(context.scene)
+        if item is None or item.object is None or item.method not in LEARNED:
+            layout.label(text="Choose ExprGen or C-MLP for a target", icon="INFO")
+            return
+        primary = item.object if item.method == "exprgen" else item.primary
+        if primary is None:
+            layout.label(text="Choose this C-MLP target's primary character", icon="ERROR")
+            _draw_character(layout, item.object, item.method, True)
+            return
+        p_item = next((t for t in s.targets if t.object == primary), None)
+        _draw_character(layout, primary, p_item.method if p_item is not None else "exprgen",
+                        item.object == primary)
+        secondaries = [t for t in s.targets if t.method == "cmlp" and t.object is not None and t.primary == primary]
+        if secondaries:
+            col = layout.column()
+            col.label(text=f"Secondaries of {primary.name} (C-MLP)", icon="LINKED")
+            split = col.split(factor=0.05)
+            split.label(text="")
+            sub = split.column()
+            for t in secondaries:
+                _draw_character(sub, t.object, "cmlp", t == item)
 
 
 def draw_method_options(layout, item) -> None:
@@ -167,6 +288,10 @@ class MIMIC_PT_mapping(_MimicPanel, Panel):
             col.label(text="Every control is driven", icon="CHECKMARK")
         if len(item.unmatched_sources):
             col.label(text=f"{len(item.unmatched_sources)} tracked channels unused")
+        if len(item.mirrored):
+            col.label(text=f"Matched by side, not name ({len(item.mirrored)}):", icon="MOD_MIRROR")
+            for note in item.mirrored[:LISTED]:
+                col.label(text=short_name(note.name, obj_name), icon="BLANK1")
 
 
 class MIMIC_PT_calibrate(_MimicPanel, Panel):
@@ -213,6 +338,9 @@ class MIMIC_PT_bake(_MimicPanel, Panel):
         col.prop(s, "frame_offset")
         scene = context.scene
         col.label(text=f"Clip starts at scene frame {scene.frame_start + s.frame_offset}")
+        row = col.row()
+        row.active = s.tracked.kind == "video"
+        row.prop(s, "add_audio")
         layout.operator("mimic.bake", icon="KEYINGSET")
         if s.status:
             box = layout.box()
@@ -221,5 +349,5 @@ class MIMIC_PT_bake(_MimicPanel, Panel):
                 col.label(text=part, icon="INFO" if i == 0 else "BLANK1")
 
 
-CLASSES = (MIMIC_PT_source, MIMIC_PT_targets, MIMIC_PT_mapping, MIMIC_PT_calibrate, MIMIC_PT_filter,
+CLASSES = (MIMIC_PT_source, MIMIC_PT_targets, MIMIC_PT_character, MIMIC_PT_mapping, MIMIC_PT_calibrate, MIMIC_PT_filter,
            MIMIC_PT_bake)

@@ -49,8 +49,11 @@ from mimic.addon.retarget import core  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
 CHARACTERS = (("ict_head", "ict_head.blend"), ("valid_asian_f1_head", "valid_asian_f1_head.blend"),
-              ("lapin", "lapin.blend"))
+              ("lapin", "lapin.blend"), ("koala", "koala.blend"), ("tiger", "tiger.blend"),
+              ("kangaroo", "kangaroo.blend"))
 SECONDARY = "lapin"
+FER_CHARACTERS = ("ict_head", "valid_asian_f1_head")
+OPTS_OVERRIDE: dict = {}      # exprgen options for experiments (python -c ...; the command uses the defaults)
 CLIPS = ("obama.mp4", "short_hamilton_clip.mp4")
 SIGNALS = ("mouth_opening", "eyelid_opening_left", "eyelid_opening_right", "lip_corner_height_left",
            "lip_corner_height_right", "brow_height_left", "brow_height_right")
@@ -99,6 +102,12 @@ def character_signals(obj, controls, values: np.ndarray, landmark_ids: np.ndarra
     return {s: out[:, F.F_INDEX[s]] for s in SIGNALS}
 
 
+def jitter(series: dict) -> float:
+    """Mean |second difference| of the signals over consecutive frames (inter-ocular units)."""
+    vals = [np.nanmean(np.abs(np.diff(series[s], 2))) for s in SIGNALS if np.isfinite(series[s]).sum() > 3]
+    return float(np.nanmean(vals)) if vals else float("nan")
+
+
 def score(human: dict, char: dict, facts: dict) -> dict:
     r = {s: pearson(human[s], char[s]) for s in SIGNALS}
     used = [s for s in SIGNALS if s not in EYES or facts["blinks"][s]]
@@ -109,7 +118,63 @@ def score(human: dict, char: dict, facts: dict) -> dict:
         same = np.nanmean([pearson(human[left], char[left]), pearson(human[right], char[right])])
         cross = np.nanmean([pearson(human[left], char[right]), pearson(human[right], char[left])])
         sides[left.rsplit("_", 1)[0]] = {"same": float(same), "cross": float(cross), "swapped": bool(cross > same + 0.05)}
-    return {"r": r, "mean_r": float(np.nanmean([r[s] for s in used])), "signals_used": used, "sides": sides}
+    return {"r": r, "mean_r": float(np.nanmean([r[s] for s in used])), "signals_used": used, "sides": sides,
+            "jitter": jitter(char)}
+
+
+FER_FRAMES = 24          # frames per clip scored with FER (evenly spaced over the frames with the face)
+FER_SIZE = 160
+
+
+def fer_frames(tracks) -> np.ndarray:
+    track = tracks.main_track()
+    pick = np.linspace(0, len(track.frames) - 1, min(FER_FRAMES, len(track.frames))).round().astype(int)
+    return track.frames[np.unique(pick)]
+
+
+def fer_human(path: Path, tracks, frames: np.ndarray, classifier) -> np.ndarray:
+    """FER's class on the human frames (the tracker's face box, cropped as fer does)."""
+    from mimic.addon.io.video import open_source
+    from mimic.addon.tracking.expression import crop_face_like_fer
+    track = tracks.main_track()
+    row = {int(f): i for i, f in enumerate(track.frames)}
+    wanted, crops = set(int(f) for f in frames), {}
+    for fr in open_source(path):
+        if fr.index in wanted:
+            x0, y0, x1, y1 = track.box[row[fr.index]]
+            crops[fr.index] = crop_face_like_fer(fr.image, (x0, y0, x1 - x0, y1 - y0))
+        if fr.index >= max(wanted):
+            break
+    return np.argmax(classifier.predict([crops[int(f)] for f in frames]), 1)
+
+
+def fer_character(obj, controls, values: np.ndarray, box, classifier) -> np.ndarray:
+    """FER's class on front renders of the character at those control values."""
+    from mimic.addon.tracking.expression import crop_face_like_fer
+    from mimic.operators.character_analysis import render_poses
+    ok = np.nan_to_num(values, nan=0.0).astype(np.float32)
+    imgs = render_poses(obj, controls, ok, list(range(len(ok))), size=FER_SIZE)
+    return np.argmax(classifier.predict([crop_face_like_fer(im[:, :, ::-1], box) for im in imgs]), 1)
+
+
+LANDMARK_SIZE = 448
+
+
+def render_face_box(landmarks) -> tuple[int, int, int, int]:
+    """The face box (x, y, w, h) at FER_SIZE px from the auto-landmark render's 478 points (the same
+    auto-framed front camera renders both)."""
+    pts = landmarks.points[:, :2] * (FER_SIZE / float(LANDMARK_SIZE))
+    x0, y0 = np.maximum(pts.min(0), 0)
+    x1, y1 = np.minimum(pts.max(0), FER_SIZE)
+    return int(x0), int(y0), int(x1 - x0), int(y1 - y0)
+
+
+def agreement(human: np.ndarray, char: np.ndarray) -> dict:
+    from mimic.addon.tracking.expression import EMOTIONS
+    conf = np.zeros((len(EMOTIONS), len(EMOTIONS)), int)
+    for a, b in zip(human, char):
+        conf[a, b] += 1
+    return {"agree": float(np.mean(human == char)), "frames": int(len(human)), "confusion": conf.tolist()}
 
 
 def _clip_values(method, tracks, options) -> tuple[list, np.ndarray]:
@@ -141,6 +206,7 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
 
     options = core.RetargetOptions()                     # the defaults: One Euro filter
     opts = {"samples": samples} if samples else {}
+    opts.update(OPTS_OVERRIDE)
     tracks = {}
     human = {}
     for clip in clips:
@@ -148,18 +214,31 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
         tracks[clip] = api.track(media / clip)
         human[clip] = human_signals(tracks[clip])
         log(f"{clip}: tracked in {time.perf_counter() - t0:.1f} s, blinks {human[clip][1]['blinks']}")
-    out = {"clips": {c: human[c][1] for c in clips}, "characters": {}, "cmlp": {}}
+    out = {"clips": {c: {**human[c][1], "jitter": jitter(human[c][0])} for c in clips}, "characters": {}, "cmlp": {}}
+    from mimic.addon import runtime
+    from mimic.addon.tracking.expression import ExpressionClassifier
+    fer = ExpressionClassifier(runtime.model_path("fer_emotion"))
+    picks = {c: fer_frames(tracks[c]) for c in clips}
+    fer_h = {c: fer_human(media / c, tracks[c], picks[c], fer) for c in clips}
+    for c in clips:
+        out["clips"][c]["fer_classes"] = np.bincount(fer_h[c], minlength=7).tolist()
     built = {}
     for name, blend in chars:
         bpy.ops.wm.open_mainfile(filepath=str(characters / blend))
         obj = next(o for o in bpy.data.objects if o.type == "MESH" and o.data.shape_keys is not None)
-        ids = auto_landmarks(obj).ids()
-        res = {"keys": len(obj.data.shape_keys.key_blocks) - 1, "arkit": {}, "exprgen": {}}
+        found = auto_landmarks(obj, size=LANDMARK_SIZE)
+        ids = found.ids()
+        box = render_face_box(found)
+        with_fer = name in FER_CHARACTERS
+        res = {"keys": len(obj.data.shape_keys.key_blocks) - 1, "arkit": {}, "exprgen": {}, "fer": {}}
         character = describe(obj)
         arkit = api.build_method(obj, character, "arkit")
         for clip in clips:
             controls, values = _clip_values(arkit, tracks[clip], options)
             res["arkit"][clip] = score(human[clip][0], character_signals(obj, controls, values, ids), human[clip][1])
+            if with_fer:
+                res["fer"].setdefault(clip, {})["arkit"] = agreement(
+                    fer_h[clip], fer_character(obj, controls, values[picks[clip]], box, fer))
         mapping = name_blind(obj)
         character = describe(obj)
         folder = cache / name
@@ -174,6 +253,9 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
             controls, values = _clip_values(method, tracks[clip], options)
             res["exprgen"][clip] = score(human[clip][0], character_signals(obj, controls, values, ids),
                                          human[clip][1])
+            if with_fer:
+                res["fer"][clip]["exprgen"] = agreement(
+                    fer_h[clip], fer_character(obj, controls, values[picks[clip]], box, fer))
         # inference: the model's prediction per frame (features per track are shared by every character)
         track = tracks[clips[-1]].main_track()
         channels, present = core.source_values(tracks[clips[-1]], track)
@@ -228,9 +310,9 @@ def report(r: dict) -> str:
     for c in clips:
         f = r["clips"][c]
         lines.append(f"- {c}: {f['frames']} frames with the face; blinks: left {f['blinks']['eyelid_opening_left']}, "
-                     f"right {f['blinks']['eyelid_opening_right']}")
+                     f"right {f['blinks']['eyelid_opening_right']}; the human signals' own jitter {_f(f['jitter'], 4)}")
     lines += ["", "| character | keys | clip | method | mouth | eye L | eye R | corner L | corner R | brow L | brow R "
-              "| mean r | sides |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "| mean r | jitter | sides |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, res in r["characters"].items():
         for c in clips:
             for m in ("arkit", "exprgen"):
@@ -238,13 +320,13 @@ def report(r: dict) -> str:
                 sw = "swapped: " + ", ".join(k for k, v in s["sides"].items() if v["swapped"]) \
                     if any(v["swapped"] for v in s["sides"].values()) else "ok"
                 lines.append(f"| {name} | {res['keys']} | {c} | {m} | " + " | ".join(_f(s['r'][x]) for x in SIGNALS)
-                             + f" | **{_f(s['mean_r'])}** | {sw} |")
+                             + f" | **{_f(s['mean_r'])}** | {_f(s['jitter'], 4)} | {sw} |")
     if r.get("cmlp"):
         cm = r["cmlp"]
         for c in clips:
             s = cm[c]
             lines.append(f"| {cm['secondary']} ← {cm['primary']} | – | {c} | cmlp | "
-                         + " | ".join(_f(s['r'][x]) for x in SIGNALS) + f" | **{_f(s['mean_r'])}** | – |")
+                         + " | ".join(_f(s['r'][x]) for x in SIGNALS) + f" | **{_f(s['mean_r'])}** | {_f(s['jitter'], 4)} | – |")
     lines += ["", "| character | keys | prepare + train (s) | inference ms / frame | features ms / frame (per track) "
               "| library poses | fit rms (range) |", "|---|---|---|---|---|---|---|"]
     for name, res in r["characters"].items():
@@ -255,6 +337,21 @@ def report(r: dict) -> str:
         lines.append(f"\nC-MLP ({r['cmlp']['secondary']} ← {r['cmlp']['primary']}): trained in "
                      f"{r['cmlp']['train_s']:.1f} s on {r['cmlp']['train']['pairs']} pose pairs, "
                      f"{r['cmlp']['train']['hidden']} hidden units.")
+    from mimic.addon.tracking.expression import EMOTIONS
+    fer_rows = [(n, c, m, res["fer"][c][m]) for n, res in r["characters"].items() for c in res.get("fer", {})
+                for m in ("arkit", "exprgen")]
+    if fer_rows:
+        lines += ["", f"FER's class (7 classes) on front renders of the retargeted character vs on the human frame, "
+                  f"{FER_FRAMES} frames per clip (gate: exprgen agrees at least as often as arkit):", "",
+                  "| character | clip | method | agreement | confusion (rows: human " + "/".join(e[:3] for e in EMOTIONS)
+                  + "; columns: character) |", "|---|---|---|---|---|"]
+        for n, c, m, a in fer_rows:
+            conf = "; ".join(" ".join(str(x) for x in row) for row in a["confusion"])
+            lines.append(f"| {n} | {c} | {m} | {a['agree']:.2f} | {conf} |")
+        lines.append("")
+        lines.append("Human frames' FER classes per clip: " + "; ".join(
+            f"{c}: " + ", ".join(f"{EMOTIONS[i]} {k}" for i, k in enumerate(r["clips"][c]["fer_classes"]) if k)
+            for c in clips))
     lines += ["", "What each name-blind control was found to do (first character, from its forward model):", ""]
     first = next(iter(r["characters"].values()), None)
     if first:

@@ -40,6 +40,7 @@ from training.ict_model import EXPRESSIONS, ict_to_arkit  # noqa: E402
 from training.synth_landmarks import Generator  # noqa: E402
 
 OUT = ROOT / "models" / "trained" / "exprgen_human_bank.npz"
+POINTS = ROOT / "models" / "trained" / "exprgen_ict_points.npz"     # written beside the bank
 CARD = ROOT / "models" / "exprgen_human_bank.md"
 POSE_SCALE = 0.5     # head rotations: half the renders' range (yaw +-22.5, pitch +-12.5, roll +-7.5 deg)
 
@@ -166,6 +167,26 @@ def build(identities: int = 300, neutrals: int = 2, per_class: int = 2, generic:
             "channels": np.array(ARKIT_52), "seed": np.int64(seed)}
 
 
+def ict_points(gen: Generator | None = None) -> dict:
+    """The 20 named points of ICT's mean face in its head frame (cm; x the subject's left, y up, z out
+    of the face): the neutral ``p0`` (20, 3) and each ICT expression's displacement at weight 1
+    ``deltas`` (53, 20, 3), with the ARKit channel feeding each expression (``arkit_index``).
+    ``features.coefficient_features`` turns an estimator's 52 coefficients into geometric features
+    with it (the expression an estimator reads, on an average face)."""
+    from training.ict_model import EXPRESSIONS, arkit_name
+    gen = gen or Generator()
+    n = len(EXPRESSIONS)
+    from training.ict_model import N_IDENTITY
+    params = {"identity": np.zeros((n + 1, N_IDENTITY), np.float32),
+              "expression": np.vstack([np.zeros((1, n)), np.eye(n)]).astype(np.float32),
+              "gaze": np.zeros((n + 1, 2, 2), np.float32)}
+    pts = gen.head_points(params)[:, FT.MEDIAPIPE_IDS]
+    return {"p0": pts[0].astype(np.float32), "deltas": (pts[1:] - pts[0]).astype(np.float32),
+            "expressions": np.array(EXPRESSIONS), "arkit_index": np.array([ARKIT_52.index(arkit_name(e))
+                                                                           for e in EXPRESSIONS], np.int16),
+            "landmarks": np.array(FT.LANDMARKS)}
+
+
 def card(bank: dict, command: str, seconds: float, path: Path) -> str:
     f, c = bank["features"], bank["classes"]
     n = len(f)
@@ -236,6 +257,7 @@ def main(argv=None) -> None:
     bank = build(a.identities, seed=a.seed)
     a.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(a.out, **bank)
+    np.savez_compressed(a.out.with_name(POINTS.name), **ict_points())
     seconds = time.time() - t0
     command = "python training/build_exprgen_bank.py" + (f" --identities {a.identities}" if a.identities != 300 else "") \
         + (f" --seed {a.seed}" if a.seed else "")

@@ -56,6 +56,12 @@ class Character:
     # head/eye rotations are composed in character space and converted to each bone's own axes
     bone_rest: dict = field(default_factory=dict)
     rotation_modes: dict = field(default_factory=dict)   # bone or object name -> 'QUATERNION' | 'XYZ' | ...
+    # Control.key -> the side the control measurably moves, by geometry: "L" (the character's left,
+    # +X in object space, the character facing -Y as in Blender's front view), "R" (-X) or "" (both
+    # sides / on the mid-plane). Shape keys: where the displacement from their relative key lies;
+    # bone channels and pose-bone properties: the bone's head. Controls left out were not measured
+    # (object custom properties). Name matching follows it when a name's side disagrees.
+    measured_sides: dict = field(default_factory=dict)
 
     def find(self, key: str) -> Control | None:
         for c in self.controls:

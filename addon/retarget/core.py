@@ -166,6 +166,7 @@ class Solution:
     values: np.ndarray                  # (frames, len(controls))
     report: dict = field(default_factory=dict)
     rotation: dict | None = None
+    filter_names: list[str] | None = None   # per column the name the filter reads its region from
 
 
 class Method:
@@ -266,14 +267,30 @@ def solve_track(method: Method, tracks: Tracks, track: Track, options: RetargetO
     source = Source(tracks, track, channels, present)
     sol = method.solve(source)
     if getattr(method, "filter_outputs", False) and options.filter != "none" and sol.values.shape[1]:
-        sol.values = filters.smooth(sol.values, tracks.times, [c.name for c in sol.controls],
-                                    method=options.filter, **options.filter_params)
+        smoothed = smooth_outputs(sol.values, tracks.times, sol.filter_names or [c.name for c in sol.controls],
+                                  options)
+        lo = np.array([min(c.minimum, c.maximum) for c in sol.controls], np.float64)
+        hi = np.array([max(c.minimum, c.maximum) for c in sol.controls], np.float64)
+        sol.values = np.clip(smoothed, lo, hi)          # a filter never takes a control out of its range
     columns = sol.rotation if sol.rotation is not None else rotation.default_columns(method.character, channels)
     rot_controls, rot_values = rotation.compose(method.character, columns, source.frame_count)
     controls = list(sol.controls) + rot_controls
     values = np.column_stack([sol.values, *rot_values]) if rot_values else sol.values
     return Solution(controls, values.reshape(source.frame_count, len(controls)), {**pre_report, **sol.report},
                     columns)
+
+
+def smooth_outputs(values: np.ndarray, times: np.ndarray, names: list[str], options: RetargetOptions) -> np.ndarray:
+    """The shared filter on a method's output controls, each column seen on its own range over the
+    clip (5th-95th percentile), so that a control moving 0.2 of its slider is filtered as a tracked
+    coefficient moving 0..1 is (the filters' speed terms and peak rule are set in those units)."""
+    v = np.asarray(values, np.float64)
+    with np.errstate(all="ignore"):
+        lo, hi = np.nanpercentile(v, 5, axis=0), np.nanpercentile(v, 95, axis=0)
+    span = np.where(np.isfinite(hi - lo) & (hi - lo > 1e-6), hi - lo, 1.0)
+    base = np.where(np.isfinite(lo), lo, 0.0)
+    out = filters.smooth((v - base) / span, times, names, method=options.filter, **options.filter_params)
+    return out * span + base
 
 
 def retarget(tracks: Tracks, character: Character | Method, *, track_id: int | None = None,

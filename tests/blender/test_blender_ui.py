@@ -175,7 +175,8 @@ def test_panels_in_mimic_tab_and_draw(scene):
     from mimic import panels
     from mimic.panels import lists
     panel_classes = [c for c in panels.CLASSES if issubclass(c, bpy.types.Panel)]
-    assert [c.bl_label for c in panel_classes] == ["Source", "Targets", "Mapping", "Calibrate", "Filter", "Bake"]
+    assert [c.bl_label for c in panel_classes] == ["Source", "Targets", "Character", "Mapping", "Calibrate", "Filter",
+                                                   "Bake"]
     for cls in panel_classes:
         assert (cls.bl_space_type, cls.bl_region_type, cls.bl_category) == ("VIEW_3D", "UI", "Mimic")
         assert hasattr(bpy.types, cls.__name__)

@@ -104,6 +104,22 @@ def test_library_cache_reused_and_rebuilt_on_range_change(characters, tmp_path):
     assert not list(tmp_path.glob("*.tmp*"))
 
 
+def test_library_rebuilt_when_a_key_is_resculpted_or_driven(characters, tmp_path):
+    obj, _ = koala(characters)
+    lm = {"nose_tip": 10, "chin": 20}
+    first = ca.build_library(obj, describe(obj), tmp_path, landmarks=lm, n_random=4)
+    kb = obj.data.shape_keys.key_blocks[first.keys[0].split(":", 1)[1]]
+    kb.data[10].co.z += 0.01                                  # re-sculpt the key: same names and ranges
+    second = ca.build_library(obj, describe(obj), tmp_path, landmarks=lm, n_random=4)
+    assert second.character_hash != first.character_hash
+    moved = second.landmarks[:, lib.LANDMARK_NAMES.index("nose_tip")] - first.landmarks[:, lib.LANDMARK_NAMES.index("nose_tip")]
+    assert np.abs(moved).max() > 0.005                         # the new shape is what the library holds
+    fc = obj.data.shape_keys.key_blocks[first.keys[1].split(":", 1)[1]].driver_add("value")
+    fc.driver.expression = "0.5"                               # a driver on a key: rebuilt too
+    third = ca.build_library(obj, describe(obj), tmp_path, landmarks=lm, n_random=4)
+    assert third.character_hash != second.character_hash
+
+
 def test_auto_landmarks_ict_head(characters):
     open_blend(characters / "ict_head.blend")
     obj = bpy.data.objects["ict_head"]

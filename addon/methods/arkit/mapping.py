@@ -62,6 +62,9 @@ class Mapping:
     # Control.key -> Control for the rows' targets (filled by auto_match / from_preset); used to
     # write presets. Targets missing here are described by parsing their key.
     controls: dict[str, Control] = field(default_factory=dict, repr=False)
+    # controls matched to the other side's source because their geometry contradicts their name
+    # (``naming.auto_match``): "eyeBrowLeftUp: named Left, moves the right side: mirrored"
+    mirrored: list[str] = field(default_factory=list)
 
     # ---- queries -------------------------------------------------------------------------
     def targets(self) -> list[str]:
@@ -124,6 +127,7 @@ class Mapping:
             "disabled": [[r.source, r.target] for r in self.rows if not r.enabled],
             "unmatched_sources": list(self.unmatched_sources),
             "unmatched_targets": list(self.unmatched_targets),
+            "mirrored": list(self.mirrored),
             "counts": {"rows": len(matched), "targets": len(self.targets()), "sources": len(self.sources()),
                        "unmatched_sources": len(self.unmatched_sources),
                        "unmatched_targets": len(self.unmatched_targets)},

@@ -108,6 +108,7 @@ class ArkitMethod(Method):
             "unmatched_channels": list(self.mapping.unmatched_sources),
             "unmatched_controls": list(self.mapping.unmatched_targets),
             "mapping": [{"source": r.source, "target": r.target} for r in self.mapping.rows if r.enabled],
+            "mirrored": list(self.mapping.mirrored),
         }
         return Solution(controls, values, report, rotation=rotations)
 

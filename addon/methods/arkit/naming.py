@@ -12,7 +12,8 @@ Stripped: dotted prefixes (``h_expressions.``, ``blendShape1.``, ``mesh.`` ...),
 ``blendShape_`` / ``mesh_``, the VALID/Rocketbox ``_h`` suffix, VRoid's ``Fcl_`` whose group is
 replaced by its region word (``EYE_`` → eye, ``MTH_`` → mouth, ``BRW_`` → brow, ``HA_`` → teeth,
 ``ALL_`` → nothing) so that ``Fcl_EYE_Close`` and ``Fcl_MTH_Close`` stay different. Sides are
-normalised but never swapped: "Left" is the character's / subject's left, as in ARKit.
+normalised, never swapped by name: "Left" is the character's / subject's left, as in ARKit (only
+geometry overrules a name, see below).
 
 ``auto_match(character, sources)`` builds a ``Mapping``. For every shape-key or custom-property
 control (``Basis`` excluded), in order:
@@ -25,6 +26,14 @@ control (``Basis`` excluded), in order:
 3. the synonym table ``SYNONYMS`` (target stem → ARKit stems with gains), resolved with rules 1–2.
 
 Nothing else: no nearest-string guessing. Unmatched targets and sources are reported.
+
+Sides are checked by geometry where the Character carries ``measured_sides`` (``scene_data.describe``
+measures where each shape key's displacement lies, and each bone's side): a control whose name
+says one side but which moves the other is matched to the other side's source, and the mapping's
+``mirrored`` list says so (``koala:eyeBrowLeftUp: named Left, moves the right side: mirrored``; the
+Jeeliz animals name their brow keys from the viewer's side). An unsided name, an unmeasured control
+(object custom properties) or a symmetric measurement keeps the name's side. Eye bones named
+``eye.L`` / ``eye.R`` whose heads sit on the other side are swapped the same way.
 
 Head / eye pose sources (radians, see pose.py: yaw > 0 turns to the subject's left, pitch > 0
 chin / gaze down, roll > 0 tilts to the subject's right shoulder) only drive bones the Character
@@ -39,6 +48,7 @@ pose.py's Ry·Rx·Rz, which is negligible at facial-performance angles.
 """
 from __future__ import annotations
 
+import dataclasses
 import re
 
 from ...channels import ARKIT_52
@@ -189,8 +199,9 @@ def match_name(label: str, sources) -> list[tuple[str, float]]:
     return _match(label, index)
 
 
-def _match(label: str, index: dict) -> list[tuple[str, float]]:
-    stem, side = normalize(label)
+def _match(label: str, index: dict, side: str | None = None) -> list[tuple[str, float]]:
+    stem, named = normalize(label)
+    side = named if side is None else side
     if not stem:
         return []
     found = _lookup(stem, side, index)
@@ -211,12 +222,15 @@ def auto_match(character: Character, sources=None) -> Mapping:
 
     mapping = Mapping()
     used: set[str] = set()
-    present = {normalize(c.label) for c in character.controls if c.kind in (SHAPE_KEY, PROPERTY)}
+    measured = character.measured_sides
+    present = {_side_of(c, measured) for c in character.controls if c.kind in (SHAPE_KEY, PROPERTY)}
     for c in character.controls:
         if c.kind not in (SHAPE_KEY, PROPERTY) or is_reference_key(c):
             continue
-        found = _match(c.label, index)
-        stem, side = normalize(c.label)
+        stem, side = _side_of(c, measured)
+        if side != normalize(c.label)[1]:
+            mapping.mirrored.append(mirrored_note(c.key, normalize(c.label)[1], side))
+        found = _match(c.label, index, side)
         variant_of = VARIANTS.get(stem)
         if found and variant_of and (variant_of, side) in present:
             mapping.controls[c.key] = c          # an alternative shape: offered, not driven by default
@@ -232,7 +246,7 @@ def auto_match(character: Character, sources=None) -> Mapping:
             mapping.rows.append(MappingRow(source, c.key, gain=gain))
             used.add(source)
 
-    for source, control in rotation.default_rows(character, list(pose)):
+    for source, control in rotation.default_rows(_eyes_by_geometry(character, mapping), list(pose)):
         mapping.controls[control.key] = control
         mapping.rows.append(MappingRow(source, control.key, clamp_min=None, clamp_max=None))
         used.add(source)
@@ -241,5 +255,49 @@ def auto_match(character: Character, sources=None) -> Mapping:
     return mapping
 
 
-__all__ = ["normalize", "auto_match", "match_name", "is_reference_key", "SYNONYMS", "POSE_SOURCES",
+_SIDE_NAMES = {"L": "Left", "R": "Right"}
+
+
+def mirrored_note(key: str, named: str, moves: str) -> str:
+    """``"koala:eyeBrowLeftUp: named Left, moves the right side: mirrored"``."""
+    return f"{key}: named {_SIDE_NAMES[named]}, moves the {_SIDE_NAMES[moves].lower()} side: mirrored"
+
+
+def _side_of(control: Control, measured: dict) -> tuple[str, str]:
+    """``(stem, side)`` of a control: the name's side, or the measured one where a sided name
+    contradicts a clearly one-sided measurement."""
+    stem, side = normalize(control.label)
+    geo = measured.get(control.key, "")
+    if side and geo and geo != side:
+        return stem, geo
+    return stem, side
+
+
+def _eyes_by_geometry(character: Character, mapping: Mapping) -> Character:
+    """The character with its (right, left) eye bones swapped when both sit on the other side."""
+    right, left = character.eye_bones
+    if not (right and left):
+        return character
+
+    def side(bone: str) -> str:
+        for c in character.controls:
+            if c.name == bone and c.key in character.measured_sides:
+                return character.measured_sides[c.key]
+        return ""
+
+    if side(right) == "L" and side(left) == "R":
+        for bone, named, moves in ((right, "R", "L"), (left, "L", "R")):
+            mapping.mirrored.append(mirrored_note(f'{_armature_name(character)}:pose.bones["{bone}"]', named, moves))
+        return dataclasses.replace(character, eye_bones=(left, right))
+    return character
+
+
+def _armature_name(character: Character) -> str:
+    for c in character.controls:
+        if c.name in character.eye_bones and c.kind != SHAPE_KEY:
+            return c.object
+    return character.name
+
+
+__all__ = ["normalize", "auto_match", "mirrored_note", "match_name", "is_reference_key", "SYNONYMS", "POSE_SOURCES",
            "DEFAULT_SOURCES"]

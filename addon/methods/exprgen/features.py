@@ -37,7 +37,7 @@ MEDIAPIPE_INDEX: dict[str, int] = {
     "eyelid_upper_left": 386, "eyelid_upper_right": 159, "eyelid_lower_left": 374, "eyelid_lower_right": 145,
     "eye_outer_left": 263, "eye_outer_right": 33, "eye_inner_left": 362, "eye_inner_right": 133,
     "nose_tip": 1, "nostril_left": 327, "nostril_right": 98,
-    "mouth_corner_left": 291, "mouth_corner_right": 61, "lip_upper": 13, "lip_lower": 14, "chin": 152,
+    "mouth_corner_left": 291, "mouth_corner_right": 61, "lip_upper": 0, "lip_lower": 17, "chin": 152,
 }
 MEDIAPIPE_IDS = np.array([MEDIAPIPE_INDEX[n] for n in LANDMARKS])
 
@@ -62,6 +62,16 @@ FEATURES_DOC: dict[str, str] = {
 }
 FEATURE_NAMES: tuple[str, ...] = tuple(FEATURES_DOC)
 F_INDEX = {n: i for i, n in enumerate(FEATURE_NAMES)}
+# How much each feature counts when a character's pose is matched to a human expression: the seven
+# signals an animator reads first (mouth opening, each eyelid's opening, each lip corner's and each
+# brow's height) fully, the others at AUXILIARY_WEIGHT: they tell expressions apart, but a
+# character whose mouth moves its nose and cheeks in other proportions than a human's must still
+# open its mouth as far as the human does. Chosen on held-out identities of the human bank
+# (docs/benchmarks.md, exprgen section), not on the benchmark clips.
+PRIMARY_FEATURES = ("mouth_opening", "eyelid_opening_left", "eyelid_opening_right", "lip_corner_height_left",
+                    "lip_corner_height_right", "brow_height_left", "brow_height_right")
+AUXILIARY_WEIGHT = 0.3
+FEATURE_WEIGHT = np.array([1.0 if n in PRIMARY_FEATURES else AUXILIARY_WEIGHT for n in FEATURE_NAMES], np.float32)
 
 UP = (0.0, 1.0, 0.0)
 FORWARD = (0.0, 0.0, 1.0)
@@ -199,6 +209,43 @@ def track_neutral(features, coefficients, fraction: float = 0.1, minimum: int = 
     k = int(min(ok.sum(), max(minimum, round(fraction * ok.sum()))))
     pick = np.argsort(score, kind="stable")[:k]
     return np.median(f[pick], 0).astype(np.float32)
+
+
+# Where each feature rests on a face at rest, as a percentile of the track's own frames: the lips are
+# closed at rest (the narrowest opening), the jaw highest; blinks are brief (the eyes' median is open);
+# brows, corners, width and the rest sit at their typical (median) value.
+REST_PERCENTILE: dict[str, float] = {n: 50.0 for n in FEATURE_NAMES}
+REST_PERCENTILE.update(mouth_opening=5.0, chin_height=95.0)
+
+
+def rest_neutral(features, percentiles: Mapping[str, float] | None = None) -> np.ndarray:
+    """(F,) neutral of a human track from its own frames: per feature the ``REST_PERCENTILE``
+    (overridable) over the frames with finite features (NaN when there is none). Unlike
+    ``track_neutral`` it does not trust the estimator's coefficients, which read real neutral faces
+    as part-smiling or frowning (measured on the shared clips: browDown 0.66, smile 0.65 on obama)."""
+    f = np.asarray(features, np.float64)
+    ok = np.isfinite(f).all(1)
+    if not ok.any():
+        return np.full(f.shape[1], np.nan, np.float32)
+    pct = dict(REST_PERCENTILE, **(percentiles or {}))
+    return np.array([np.percentile(f[ok, i], pct[n]) for i, n in enumerate(FEATURE_NAMES)], np.float32)
+
+
+def _ict_points():
+    from ... import runtime  # noqa: PLC0415
+    path = runtime.MODELS_DIR / "trained" / "exprgen_ict_points.npz"
+    with np.load(path, allow_pickle=False) as z:
+        return z["p0"].astype(np.float64), z["deltas"].astype(np.float64), z["arkit_index"].astype(int)
+
+
+def coefficient_features(coefficients, points=None) -> np.ndarray:
+    """(N, F) features of the expression an estimator reads (N, 52 ARKit coefficients; NaN = 0), put
+    on ICT's average face (``models/trained/exprgen_ict_points.npz``, built with the human bank),
+    relative to that face's neutral: identity-free and in the bank's units."""
+    p0, deltas, idx = points if points is not None else _ict_points()
+    w = np.nan_to_num(np.asarray(coefficients, np.float64))[:, idx]
+    pts = p0[None] + np.einsum("nk,kpj->npj", w, deltas)
+    return relative(geometric_features(pts), geometric_features(p0[None])[0])
 
 
 # -- character side ----------------------------------------------------------------------------

@@ -20,6 +20,8 @@ from . import learn
 from . import model as M
 
 LOW_CONFIDENCE = 0.5
+REST = "percentile"        # the human track's neutral: "percentile" (features.rest_neutral) or "coefficients"
+REST_EXPRESSION_PERCENTILE = 50.0   # held expression: the estimator's typical reading over the take
 
 
 def _bank():
@@ -59,15 +61,28 @@ def landmark_report(library) -> dict:
             "landmarks_unreliable": low}
 
 
-def human_features(source) -> tuple[np.ndarray, np.ndarray]:
-    """((N, F) features of a track relative to its own neutral, (N, 52) coefficients)."""
+def human_features(source, rest: str | None = None, rest_expression: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    """((N, F) features of a track relative to its own neutral, (N, 52) coefficients).
+
+    The track's own neutral removes the actor's identity (face proportions), but also any expression
+    held through the whole take (a smile that never leaves). ``rest_expression`` adds that back as
+    the estimator reads it: the features of each channel's ``REST_EXPRESSION_PERCENTILE``-th
+    percentile over the track (what never goes away) on ICT's average face
+    (``features.coefficient_features``)."""
     lm = source.landmarks()
     coeffs = source.coefficients()
     feats = F.geometric_features(F.human_points(lm))
     if not np.isfinite(feats).all(1).any():
         raise InputError(f"track {source.track.id} has no frame with measurable face landmarks")
-    neutral = F.track_neutral(feats, coeffs)
-    return F.relative(feats, neutral), coeffs
+    rest = rest or REST
+    neutral = F.rest_neutral(feats) if rest == "percentile" else F.track_neutral(feats, coeffs)
+    out = F.relative(feats, neutral)
+    if rest_expression:
+        ok = np.isfinite(feats).all(1)
+        held = np.nanpercentile(np.where(ok[:, None], coeffs, np.nan), REST_EXPRESSION_PERCENTILE, axis=0)
+        typical = np.array([F.REST_PERCENTILE[n] == 50.0 for n in F.FEATURE_NAMES])
+        out = out + np.where(typical, F.coefficient_features(held[None])[0], 0.0)
+    return out, coeffs
 
 
 @register
@@ -81,9 +96,15 @@ class ExprgenMethod(Method):
     options = (
         Option("samples", "int", 1500, "random control mixtures in the pose library (besides each control alone)",
                label="Library Mixtures", minimum=0, maximum=50000),
-        Option("use_coefficients", "bool", True, "feed the estimator's 52 coefficients to the regressor besides "
+        Option("use_coefficients", "bool", False, "feed the estimator's 52 coefficients to the regressor besides "
                "the geometric features", label="Use Coefficients"),
         Option("hidden", "int", 64, "hidden units of the regressor", label="Hidden Units", minimum=4, maximum=1024),
+        Option("fit_geometry", "float", 30.0, "per frame, pull the regressor's answer towards the frame's own "
+               "geometric features (0: off; larger: closer to the geometry, further from the learned poses)",
+               label="Fit Geometry", minimum=0.0, maximum=1000.0),
+        Option("held_expression", "bool", True, "keep an expression the actor holds through the whole take "
+               "(as the estimator reads it), instead of taking it as the actor's neutral face",
+               label="Keep Held Expression"),
         Option("retrain", "bool", False, "train again even when a valid model is cached", ui=False),
     )
 
@@ -117,8 +138,9 @@ class ExprgenMethod(Method):
         return cls(character, settings, model, library, controls, report)
 
     def units(self, source) -> np.ndarray:
-        feats, coeffs = human_features(source)
-        u = self.model.predict_units(feats, coeffs if self.model.use_coefficients else None)
+        feats, coeffs = human_features(source, rest_expression=self.settings_["held_expression"])
+        u = self.model.predict_units(feats, coeffs if self.model.use_coefficients else None,
+                                     self.settings_["fit_geometry"])
         u[~np.isfinite(feats).all(1)] = np.nan
         return u
 
@@ -126,7 +148,13 @@ class ExprgenMethod(Method):
         u = self.units(source)
         values = self.model.space.values(np.nan_to_num(u))
         values[~np.isfinite(u).all(1)] = np.nan
-        return Solution(list(self.controls), values, dict(self.build_report))
+        return Solution(list(self.controls), values, dict(self.build_report),
+                        filter_names=_filter_names(self.model.space, self.controls))
+
+
+def _filter_names(space, controls) -> list[str]:
+    """``region-name`` per control, so the shared filter treats eyelid keys as blinks, brows steadier."""
+    return [f"{r}-{c.name}" if r else c.name for r, c in zip(space.control_regions(), controls)]
 
 
 @register
@@ -164,7 +192,8 @@ class CmlpMethod(Method):
         u = self.model.predict_units(u_primary)
         values = self.model.secondary.values(u)
         values[~np.isfinite(u_primary).all(1)] = np.nan
-        return Solution(list(self.controls), values, dict(self.build_report))
+        return Solution(list(self.controls), values, dict(self.build_report),
+                        filter_names=_filter_names(self.model.secondary, self.controls))
 
 
 def _safe(name: str) -> str:

@@ -110,6 +110,19 @@ class CharacterSpace:
     def values(self, u: np.ndarray) -> np.ndarray:
         return np.clip(self.neutral + u * (self.hi - self.lo), self.lo, self.hi).astype(np.float32)
 
+    def control_regions(self) -> list[str]:
+        """Per control the face region it moves most ("mouth", "blink" for the eyelids, "brow"), from the
+        forward model's primary features; the shared filter reads its settings from it."""
+        region = {"mouth_opening": "mouth", "lip_corner_height_left": "mouth", "lip_corner_height_right": "mouth",
+                  "eyelid_opening_left": "blink", "eyelid_opening_right": "blink",
+                  "brow_height_left": "brow", "brow_height_right": "brow"}
+        cols = [F.F_INDEX[n] for n in region]
+        out = []
+        for j in range(len(self.keys)):
+            effect = np.abs(self.jac[j, cols])
+            out.append(region[list(region)[int(np.argmax(effect))]] if effect.max() > 0.05 else "")
+        return out
+
     def control_summary(self, top: int = 2) -> dict[str, str]:
         """Per control the features it moves most (sign = direction), from the forward model."""
         out = {}
@@ -131,7 +144,7 @@ def character_space(library, controls, bank: dict) -> CharacterSpace:
     if ok.sum() < 2:
         raise InputError("the pose library has no measurable poses (landmark vertices missing)")
     scale = learn.feature_scale(feats[ok])
-    weight = np.clip((scale - EXPRESSIBLE) / EXPRESSIBLE, 0.0, 1.0).astype(np.float32)
+    weight = (np.clip((scale - EXPRESSIBLE) / EXPRESSIBLE, 0.0, 1.0) * F.FEATURE_WEIGHT).astype(np.float32)
     if weight.sum() == 0:
         raise InputError("no control moves the face's landmark points: controls that do not move the face "
                          "cannot be learned (check the landmarks and the control ranges)")
@@ -161,13 +174,21 @@ class ExprgenModel:
             x = np.concatenate([x, c], 1)
         return x.astype(np.float32)
 
-    def predict_units(self, feats_rel: np.ndarray, coefficients: np.ndarray | None) -> np.ndarray:
-        u = self.regressor.predict(self.inputs(feats_rel, coefficients))
-        return np.clip(u, self.space.ulo, self.space.uhi)
+    def predict_units(self, feats_rel: np.ndarray, coefficients: np.ndarray | None,
+                      fit_geometry: float = 0.0) -> np.ndarray:
+        """(N, C) unit values: the regressor's, then (``fit_geometry`` > 0) refined per frame towards the
+        frame's own normalised features on the linear forward model, held near the regressor's answer
+        with weight ``1 / fit_geometry`` (the same refinement as in training)."""
+        u = np.clip(self.regressor.predict(self.inputs(feats_rel, coefficients)), self.space.ulo, self.space.uhi)
+        if fit_geometry > 0:
+            hn = np.nan_to_num(np.asarray(feats_rel, np.float64) / self.scale_h) * self.space.weight
+            u = refine(hn, u, self.space.jac, self.space.weight, self.space.ulo, self.space.uhi,
+                       prox=1.0 / fit_geometry)
+        return u
 
-    def predict(self, feats_rel: np.ndarray, coefficients: np.ndarray | None) -> np.ndarray:
+    def predict(self, feats_rel: np.ndarray, coefficients: np.ndarray | None, fit_geometry: float = 0.0) -> np.ndarray:
         """(N, C) control values; rows whose features are not finite are NaN."""
-        out = self.space.values(self.predict_units(feats_rel, coefficients))
+        out = self.space.values(self.predict_units(feats_rel, coefficients, fit_geometry))
         out[~np.isfinite(np.asarray(feats_rel)).all(1)] = np.nan
         return out
 
@@ -234,6 +255,13 @@ def model_key(space: CharacterSpace, bank: dict, settings: dict) -> str:
                  VERSION)[:16]
 
 
+def inert_controls(space: CharacterSpace) -> np.ndarray:
+    """(C,) bool: controls with no measurable effect on the face features (``control_summary``'s
+    criterion). They are not driven (held at neutral): a retrieved pose's arbitrary value for them
+    would otherwise flicker on the character."""
+    return np.abs(space.jac * space.weight).max(1) <= 0.05
+
+
 def train(space: CharacterSpace, bank: dict, settings: dict, log=None) -> ExprgenModel:
     """Retrieval + refinement on the human bank, then the MLP (``settings``: the method's options)."""
     hf, hc, hcls, scale_h = bank_inputs(bank)
@@ -241,6 +269,7 @@ def train(space: CharacterSpace, bank: dict, settings: dict, log=None) -> Exprge
     idx, dist = learn.retrieve(hn, hcls, space.normalised, space.classes, 1.0, 1.0, return_distance=True)
     start = space.u[idx]
     target = refine(hn, start, space.jac, space.weight, space.ulo, space.uhi)
+    target[:, inert_controls(space)] = 0.0
     use_c = bool(settings.get("use_coefficients", True))
     model = ExprgenModel(space, scale_h, use_c, learn.MLPRegressor(hidden=int(settings.get("hidden", 64)),
                                                                    epochs=300, patience=25, seed=0))
@@ -300,6 +329,7 @@ def cmlp_pairs(primary: CharacterSpace, secondary: CharacterSpace, bank: dict) -
 
 def train_cmlp(primary: CharacterSpace, secondary: CharacterSpace, bank: dict, log=None) -> CmlpModel:
     a, b = cmlp_pairs(primary, secondary, bank)
+    a[:, inert_controls(primary)], b[:, inert_controls(secondary)] = 0.0, 0.0   # as the primary drives them
     net = learn.CMLP(a.shape[1], b.shape[1], seed=0)
     net.fit(a, b)
     err = float(np.sqrt(((net.predict(a) - b) ** 2).mean()))

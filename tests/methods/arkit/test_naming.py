@@ -275,3 +275,57 @@ def test_valid_smile_not_doubled():
     # a character with only the open variant still gets it driven
     m = auto_match(character("open", ["Basis", "LsmileOpen", "RsmileOpen"]))
     assert {r.target.split(":", 1)[1] for r in m.rows if r.enabled} == {"LsmileOpen", "RsmileOpen"}
+
+
+# where each koala key's displacement lies (operators/scene_data.shape_key_sides on koala.blend):
+# the Jeeliz brows are named from the viewer's side, eyes and smile from the character's own
+KOALA_SIDES = {"smileRight": "R", "smileLeft": "L", "eyeBrowLeftDown": "R", "eyeBrowRightDown": "L",
+               "eyeBrowLeftUp": "R", "eyeBrowRightUp": "L", "mouthOpen": "", "mouthRound": "",
+               "eyeRightClose": "R", "eyeLeftClose": "L", "mouthNasty": ""}
+
+
+def test_mirrored_names_follow_geometry():
+    """A key named Left that moves the character's right side is fed by the right-side source, and
+    the mapping says so (issue 12: Jeeliz brows)."""
+    ch = character("koala", KOALA, measured_sides={f"koala:{k}": v for k, v in KOALA_SIDES.items()})
+    m = auto_match(ch)
+    t = table(m)
+    assert t["eyeBrowLeftUp"] == {"browOuterUpRight": 0.5, "browInnerUp": 0.5}
+    assert t["eyeBrowRightUp"] == {"browOuterUpLeft": 0.5, "browInnerUp": 0.5}
+    assert t["eyeBrowLeftDown"] == {"browDownRight": 1.0} and t["eyeBrowRightDown"] == {"browDownLeft": 1.0}
+    # the keys whose names agree with their geometry are untouched
+    assert t["eyeLeftClose"] == {"eyeBlinkLeft": 1.0} and t["smileRight"] == {"mouthSmileRight": 1.0}
+    assert t["mouthNasty"] == table(auto_match(character("koala", KOALA)))["mouthNasty"]
+    assert sorted(m.mirrored) == sorted([
+        "koala:eyeBrowLeftDown: named Left, moves the right side: mirrored",
+        "koala:eyeBrowRightDown: named Right, moves the left side: mirrored",
+        "koala:eyeBrowLeftUp: named Left, moves the right side: mirrored",
+        "koala:eyeBrowRightUp: named Right, moves the left side: mirrored"])
+    assert m.report()["mirrored"] == m.mirrored
+    # without measurements (or with symmetric / matching ones) the names decide, nothing is reported
+    assert auto_match(character("koala", KOALA)).mirrored == []
+    sym = auto_match(character("koala", KOALA, measured_sides={f"koala:{k}": "" for k in KOALA}))
+    assert sym.mirrored == [] and table(sym)["eyeBrowLeftDown"] == {"browDownLeft": 1.0}
+
+
+def test_mirrored_bone_properties_and_eye_bones():
+    """Pose-bone properties take the bone's side; unmeasured object properties keep their name; eye
+    bones whose heads sit on the other side are swapped."""
+    controls = [Control(PROPERTY, "Rig", "browDown_L", bone="brow_ctrl.R"),   # on a right-side bone
+                Control(PROPERTY, "Rig", "eyeBlink_L"),                        # object property: unmeasured
+                Control(BONE, "Rig", "eye.L", "rotation_euler[1]"),
+                Control(BONE, "Rig", "eye.R", "rotation_euler[1]")]
+    prop = 'Rig:pose.bones["brow_ctrl.R"]["browDown_L"]'
+    sides = {prop: "R", 'Rig:pose.bones["eye.L"].rotation_euler[1]': "R",
+             'Rig:pose.bones["eye.R"].rotation_euler[1]': "L"}
+    ch = Character("Rig", controls, eye_bones=("eye.R", "eye.L"), bones=("eye.R", "eye.L"), measured_sides=sides)
+    m = auto_match(ch)
+    feeds = {}
+    for r in m.rows:
+        feeds.setdefault(r.target, set()).add(r.source)
+    assert feeds[prop] == {"browDownRight"}
+    assert feeds['Rig:["eyeBlink_L"]'] == {"eyeBlinkLeft"}
+    assert "leftEyeYaw" in feeds['Rig:pose.bones["eye.R"].rotation_euler[1]']
+    assert "rightEyeYaw" in feeds['Rig:pose.bones["eye.L"].rotation_euler[1]']
+    assert f"{prop}: named Left, moves the right side: mirrored" in m.mirrored
+    assert any('eye.L' in n and "moves the right side" in n for n in m.mirrored)

@@ -1,0 +1,271 @@
+"""ExprGen's per-character model and C-MLP on synthetic characters (no bpy).
+
+A synthetic face (the ICT neutral at the 20 named points, in Blender axes) has four controls that
+move known points: ``mouthOpen`` drops the lower lip and the chin, ``eyeCloseL`` lowers the upper
+lid of the face's own left eye, ``browUpR`` raises the right brow, ``nothing`` moves no point. The
+pose library is ``library.sample_poses`` evaluated linearly; the model is trained with the shipped
+human bank. The tests check what the controls are found to do, that human features drive the right
+control on the right side, the model file round trip, the cache key, C-MLP to a second character
+with the controls in the mirrored order, and the refusals."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from support import ROOT
+
+from mimic.addon.errors import InputError
+from mimic.addon.methods.exprgen import features as F
+from mimic.addon.methods.exprgen import learn
+from mimic.addon.methods.exprgen import library as lib
+from mimic.addon.methods.exprgen import method as EM
+from mimic.addon.methods.exprgen import model as M
+from mimic.addon.retarget.character import SHAPE_KEY, Character, Control
+
+BANK = ROOT / "models" / "trained" / "exprgen_human_bank.npz"
+
+# the ICT neutral at the 20 points, face convention (cm; x = the face's own left, y up, z forward)
+FACE = {
+    "brow_inner_left": (1.3, 4.9, 10.4), "brow_inner_right": (-1.2, 4.9, 10.5),
+    "brow_outer_left": (5.5, 4.7, 8.6), "brow_outer_right": (-5.4, 4.7, 8.7),
+    "eyelid_upper_left": (3.3, 4.0, 9.5), "eyelid_upper_right": (-3.2, 4.0, 9.5),
+    "eyelid_lower_left": (3.2, 2.9, 9.4), "eyelid_lower_right": (-3.2, 3.0, 9.4),
+    "eye_outer_left": (4.5, 3.5, 8.7), "eye_outer_right": (-4.5, 3.5, 8.7),
+    "eye_inner_left": (1.8, 3.2, 9.3), "eye_inner_right": (-1.7, 3.2, 9.3),
+    "nose_tip": (0.06, -0.2, 13.0), "nostril_left": (1.6, -1.0, 10.6), "nostril_right": (-1.5, -1.0, 10.7),
+    "mouth_corner_left": (2.5, -3.5, 10.2), "mouth_corner_right": (-2.4, -3.5, 10.2),
+    "lip_upper": (0.05, -3.25, 11.45), "lip_lower": (0.05, -3.45, 11.3), "chin": (0.06, -7.8, 10.1),
+}
+# what each control does at full strength (face convention, cm)
+EFFECTS = {
+    "mouthOpen": {"lip_lower": (0, -1.4, -0.2), "chin": (0, -1.4, -0.3)},
+    "eyeCloseL": {"eyelid_upper_left": (0, -1.0, 0)},
+    "browUpR": {"brow_inner_right": (0, 0.9, 0), "brow_outer_right": (0, 0.9, 0)},
+    "nothing": {},
+}
+ORDER = ("mouthOpen", "eyeCloseL", "browUpR", "nothing")
+MIRRORED = ORDER[::-1]
+
+
+def to_blender(p):
+    """face convention (x, y, z) -> Blender (X, Y, Z) = (x, -z, y) (the inverse of character_points)."""
+    p = np.asarray(p, np.float64)
+    return np.stack([p[..., 0], -p[..., 2], p[..., 1]], -1)
+
+
+def make_library(names=ORDER, obj="synth", scale=1.0, effects=EFFECTS, gain=1.0, n_random=64, hashed=True,
+                 missing=()):
+    """(controls, PoseLibrary) of a synthetic character; ``names``: the controls in column order."""
+    controls = [Control(SHAPE_KEY, obj, n, minimum=0.0, maximum=1.0) for n in names]
+    neutral = np.array([FACE[n] for n in F.LANDMARKS], np.float64) * scale
+    deltas = np.zeros((len(names), len(F.LANDMARKS), 3))
+    for c, n in enumerate(names):
+        for point, d in effects[n].items():
+            deltas[c, F.LANDMARKS.index(point)] = np.asarray(d) * scale * gain
+    values = lib.sample_poses(controls, n_random=n_random, seed=0)
+    pts = neutral[None] + np.einsum("pc,cld->pld", values.astype(np.float64), deltas)
+    lm = to_blender(pts).astype(np.float32)
+    ids = np.arange(len(F.LANDMARKS), dtype=np.int32)
+    for n in missing:
+        ids[F.LANDMARKS.index(n)] = -1
+        lm[:, F.LANDMARKS.index(n)] = np.nan
+    meta = {}
+    if hashed:
+        meta = lib.new_metadata(lib.character_hash(lm[0], 10, controls, f"gain={gain};scale={scale}"), object=obj)
+    library = lib.PoseLibrary(keys=[c.key for c in controls], values=values, landmarks=lm, region=lm.astype(np.float16),
+                              region_ids=ids.copy(), neutral=lm[0], landmark_ids=ids,
+                              landmark_confidence=(ids >= 0).astype(np.float32), metadata=meta)
+    return controls, library
+
+
+SETTINGS = {"use_coefficients": False, "hidden": 32}
+
+
+@pytest.fixture(scope="module")
+def bank():
+    if not BANK.exists():
+        pytest.fail(f"{BANK} is missing: run the set-up command (training/build_exprgen_bank.py)")
+    return learn.load_bank()
+
+
+@pytest.fixture(scope="module")
+def synth(bank):
+    controls, library = make_library()
+    space = M.character_space(library, controls, bank)
+    return controls, library, space, M.train(space, bank, SETTINGS)
+
+
+def human(bank, **features):
+    """(1, F) human features relative to neutral: ``name=k`` sets k × the bank's spread of that feature."""
+    scale = np.asarray(bank["scale"], np.float32)
+    row = np.zeros((1, len(F.FEATURE_NAMES)), np.float32)
+    for name, k in features.items():
+        row[0, F.F_INDEX[name]] = k * scale[F.F_INDEX[name]]
+    return row
+
+
+def col(name, names=ORDER) -> int:
+    return list(names).index(name)
+
+
+def test_character_space_finds_what_each_control_does(synth):
+    _controls, _library, space, model = synth
+    summary = space.control_summary()
+    assert list(summary) == ["synth:" + n for n in ORDER]
+    assert summary["synth:nothing"] == "no measurable effect on the face features"
+    assert np.abs(space.jac[col("nothing")] * space.weight).max() < 0.05
+    mouth, eye, brow = summary["synth:mouthOpen"], summary["synth:eyeCloseL"], summary["synth:browUpR"]
+    assert "mouth_opening +" in mouth and "chin_height -" in mouth
+    assert "eyelid_opening_left -" in eye and "right" not in eye
+    assert "brow_height_right +" in brow and "left" not in brow
+    # features no control moves (the nostrils, the mouth corners) are not used
+    w = dict(zip(F.FEATURE_NAMES, space.weight))
+    for unused in ("nose_width", "nostril_height", "mouth_width", "lip_corner_height_left", "eyelid_opening_right",
+                   "brow_height_left"):
+        assert w[unused] == 0, unused
+    for used in ("mouth_opening", "chin_height", "eyelid_opening_left", "brow_height_right"):
+        assert w[used] > 0, used
+    assert set(model.metrics["features_used"]) == {n for n, v in w.items() if v > 0}
+    assert model.metrics["library_poses"] == len(space.u) and model.metrics["bank_entries"] > 1000
+
+
+def test_human_features_drive_the_right_control_on_the_right_side(synth, bank):
+    _controls, _library, space, model = synth
+    rows = np.concatenate([
+        human(bank),                               # 0 neutral
+        human(bank, mouth_opening=1.0),            # 1 the lips part (the jaw stays)
+        human(bank, mouth_opening=1.0, chin_height=-1.0),   # 2 the jaw drops
+        human(bank, eyelid_opening_left=-1.0),     # 3 the subject's own left eye closes
+        human(bank, eyelid_opening_right=-1.0),    # 4 ... the right eye
+        human(bank, brow_height_right=1.0),        # 5 the right brow up
+        human(bank, brow_height_left=1.0),         # 6 the left brow up
+    ])
+    v = model.predict(rows, None)
+    assert v.shape == (7, 4) and np.all((v >= 0) & (v <= 1))
+    m, e, b, n = (col(k) for k in ORDER)
+    # measured: neutral <= 0.012; lips 0.49; jaw 0.96; left eye 0.94; right brow 0.95; off-target <= 0.017
+    assert v[0].max() < 0.1, v[0]                                    # neutral stays near neutral
+    assert v[1, m] > 0.3 and max(v[1, e], v[1, b]) < 0.1, v[1]
+    assert v[2, m] > 0.7 and max(v[2, e], v[2, b]) < 0.1, v[2]
+    assert v[3, e] > 0.7 and max(v[3, m], v[3, b]) < 0.1, v[3]
+    assert v[4, e] < 0.1, v[4]                                        # the other eye: sides never swapped
+    assert v[5, b] > 0.7 and max(v[5, m], v[5, e]) < 0.1, v[5]
+    assert v[6, b] < 0.1, v[6]
+    # the control that does nothing is never driven, over the whole human bank either
+    assert v[:, n].max() < 0.05
+    assert model.predict(np.asarray(bank["features"], np.float32), None)[:, n].max() < 0.05
+    # stronger expression, stronger control (monotone along the mouth opening)
+    ramp = model.predict(np.concatenate([human(bank, mouth_opening=k) for k in (0.25, 0.5, 0.75, 1.0)]), None)[:, m]
+    assert np.all(np.diff(ramp) > 0), ramp
+    # a NaN frame gives a NaN row, not a guess
+    bad = human(bank, mouth_opening=1.0)
+    bad[0, 0] = np.nan
+    assert np.isnan(model.predict(bad, None)).all()
+
+
+def test_model_with_coefficients_and_file_roundtrip(synth, bank, tmp_path):
+    _controls, _library, space, model = synth
+    rng = np.random.default_rng(0)
+    x = rng.normal(0, 1, (50, len(F.FEATURE_NAMES))).astype(np.float32) * np.asarray(bank["scale"])
+    path = model.save(tmp_path / "m.exprgen.npz")
+    back = M.ExprgenModel.load(path)
+    np.testing.assert_array_equal(back.predict(x, None), model.predict(x, None))
+    assert back.key == model.key and back.space.keys == space.keys and back.use_coefficients is False
+    np.testing.assert_array_equal(back.space.jac, space.jac)
+    assert back.space.control_summary() == space.control_summary()
+    # the coefficient variant keeps its 52 extra inputs through the file too
+    with_c = M.train(space, bank, {"use_coefficients": True, "hidden": 16})
+    c = np.asarray(bank["coefficients"][:50], np.float32)
+    back_c = M.ExprgenModel.load(with_c.save(tmp_path / "c.exprgen.npz"))
+    assert back_c.use_coefficients and back_c.inputs(x, c).shape == (50, len(F.FEATURE_NAMES) + 52)
+    np.testing.assert_array_equal(back_c.predict(x, c), with_c.predict(x, c))
+    (tmp_path / "junk.npz").write_bytes(b"not a model")
+    with pytest.raises(InputError):
+        M.ExprgenModel.load(tmp_path / "junk.npz")
+    with pytest.raises(InputError, match="mimic-exprgen-model"):
+        M.ExprgenModel.load(_cmlp_file(tmp_path))
+
+
+def _cmlp_file(tmp_path):
+    """A valid npz of another format (must be refused as an ExprGen model)."""
+    return M._atomic_npz(tmp_path / "other.npz", {"format": M.CMLP_FORMAT, "version": M.VERSION}, a=np.zeros(1))
+
+
+def test_model_key_follows_the_library_and_the_settings(synth, bank):
+    controls, library, space, model = synth
+    key = M.model_key(space, bank, SETTINGS)
+    assert model.key == key
+    # the same library built again: the same key (deterministic)
+    c2, l2 = make_library()
+    assert M.model_key(M.character_space(l2, c2, bank), bank, SETTINGS) == key
+    # another control geometry (a hash over the rig changes) / other settings: another key
+    c3, l3 = make_library(gain=1.5)
+    assert M.model_key(M.character_space(l3, c3, bank), bank, SETTINGS) != key
+    assert M.model_key(space, bank, {**SETTINGS, "hidden": 33}) != key
+    # without a stored character hash the key follows the library's values and landmarks
+    c4, l4 = make_library(hashed=False)
+    c5, l5 = make_library(hashed=False, gain=1.5)
+    k4 = M.model_key(M.character_space(l4, c4, bank), bank, SETTINGS)
+    assert k4 != M.model_key(M.character_space(l5, c5, bank), bank, SETTINGS)
+    c6, l6 = make_library(hashed=False)
+    assert k4 == M.model_key(M.character_space(l6, c6, bank), bank, SETTINGS)
+
+
+def test_cmlp_maps_to_the_same_expression_in_mirrored_control_order(synth, bank):
+    _controls, _library, space_a, _model = synth
+    cb, lb = make_library(names=MIRRORED, obj="other", scale=0.6, gain=1.3)
+    space_b = M.character_space(lb, cb, bank)
+    cm = M.train_cmlp(space_a, space_b, bank)
+    assert cm.net.hidden == learn.cmlp_hidden(4, 4) and cm.metrics["pairs"] == len(space_a.u) + len(space_b.u)
+    u = np.zeros((4, 4), np.float32)
+    for i, name in enumerate(("mouthOpen", "eyeCloseL", "browUpR")):
+        u[i + 1, col(name)] = 1.0
+    out = cm.predict_units(u)
+    assert out.shape == (4, 4)
+    # measured: neutral -> 0; each expression -> its control 0.90-0.98, every other control <= 0.043
+    assert out[0].max() < 0.1, out[0]
+    for i, name in enumerate(("mouthOpen", "eyeCloseL", "browUpR")):
+        row = out[i + 1]
+        j = col(name, MIRRORED)
+        assert row[j] > 0.6, (name, row)
+        assert np.delete(row, j).max() < 0.15, (name, row)
+    assert out[:, col("nothing", MIRRORED)].max() < 0.05          # the inert secondary control is not driven
+    assert cm.metrics["rms_units"] < 0.1
+
+
+def test_character_space_refuses_controls_that_do_not_move_the_face(bank):
+    still = {n: {} for n in ORDER}
+    controls, library = make_library(effects=still)
+    with pytest.raises(InputError, match="do not move the face"):
+        M.character_space(library, controls, bank)
+
+
+def test_check_library_refusals():
+    controls, library = make_library(missing=("nose_tip", "chin"))
+    character = Character("synth", list(controls))
+    with pytest.raises(InputError) as err:
+        EM._check_library(character, library)
+    msg = str(err.value)
+    assert "nose_tip" in msg and "--landmarks synth=" in msg and "chin" not in msg   # chin is not essential
+    # a missing non-essential landmark alone is accepted
+    assert EM._check_library(character, make_library(missing=("chin",))[1]) == controls
+    with pytest.raises(InputError, match="pose library"):
+        EM._check_library(character, None)
+    with pytest.raises(InputError, match="stale.*synth:browUpR"):
+        EM._check_library(Character("synth", [c for c in controls if c.name != "browUpR"]), library)
+
+
+def test_method_build_caches_the_model(bank, tmp_path):
+    controls, library = make_library()
+    character = Character("synth", list(controls))
+    opts = {"use_coefficients": False, "hidden": 16}
+    a = EM.ExprgenMethod.build(character, opts, library=library, cache_dir=tmp_path)
+    b = EM.ExprgenMethod.build(character, opts, library=library, cache_dir=tmp_path)
+    assert a.build_report["exprgen"]["cached"] is False and b.build_report["exprgen"]["cached"] is True
+    assert a.build_report["exprgen"]["model"] == b.build_report["exprgen"]["model"]
+    x = np.random.default_rng(1).normal(0, 0.05, (20, len(F.FEATURE_NAMES))).astype(np.float32)
+    np.testing.assert_array_equal(a.model.predict(x, None), b.model.predict(x, None))
+    c = EM.ExprgenMethod.build(character, {**opts, "retrain": True}, library=library, cache_dir=tmp_path)
+    assert c.build_report["exprgen"]["cached"] is False
+    with pytest.raises(InputError, match="primary"):
+        EM.CmlpMethod.build(character, {}, library=library, cache_dir=tmp_path)
