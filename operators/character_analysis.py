@@ -777,3 +777,4 @@ def library_steps(obj, character: Character, cache_dir: str | Path | None = None
         raise Cancelled("cancelled")
     library.save(path)
     return library
+

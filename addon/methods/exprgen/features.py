@@ -73,6 +73,43 @@ PRIMARY_FEATURES = ("mouth_opening", "eyelid_opening_left", "eyelid_opening_righ
 AUXILIARY_WEIGHT = 0.3
 FEATURE_WEIGHT = np.array([1.0 if n in PRIMARY_FEATURES else AUXILIARY_WEIGHT for n in FEATURE_NAMES], np.float32)
 
+# The points every feature needs: the face frame's (origin, axes and scale: the four eye corners) and
+# each feature's own (``geometric_features`` gives NaN for a feature when one of them is NaN). A face
+# without a mouth or a nose (the shared robot: bar brows and sphere eyes) measures the rest.
+FRAME_POINTS = ("eye_outer_left", "eye_outer_right", "eye_inner_left", "eye_inner_right")
+_BROW_L, _BROW_R = ("brow_inner_left", "brow_outer_left"), ("brow_inner_right", "brow_outer_right")
+_LIPS = ("lip_upper", "lip_lower")
+FEATURE_POINTS: dict[str, tuple[str, ...]] = {
+    "brow_height_left": _BROW_L, "brow_height_right": _BROW_R,
+    "brow_inner_raise_left": _BROW_L, "brow_inner_raise_right": _BROW_R,
+    "brow_inner_distance": ("brow_inner_left", "brow_inner_right"),
+    "eyelid_opening_left": ("eyelid_upper_left", "eyelid_lower_left"),
+    "eyelid_opening_right": ("eyelid_upper_right", "eyelid_lower_right"),
+    "nose_width": ("nostril_left", "nostril_right"),
+    "nostril_height": ("nostril_left", "nostril_right", "nose_tip"),
+    "mouth_width": ("mouth_corner_left", "mouth_corner_right"),
+    "mouth_opening": _LIPS,
+    "lip_corner_height_left": ("mouth_corner_left", "nose_tip"),
+    "lip_corner_height_right": ("mouth_corner_right", "nose_tip"),
+    "upper_lip_height": ("lip_upper", "nose_tip"),
+    "chin_height": ("chin", "nose_tip"),
+    "lip_protrusion": _LIPS + ("nose_tip",),
+    "mouth_shift": _LIPS,
+}
+assert tuple(FEATURE_POINTS) == FEATURE_NAMES
+
+
+def measurable(present) -> np.ndarray:
+    """(F,) bool: the features measurable from the landmark names ``present`` (an iterable of names,
+    or a (20,) bool / vertex-id array in ``LANDMARKS`` order, ids < 0 = missing): all of the frame's
+    points and the feature's own."""
+    if isinstance(present, np.ndarray) and present.shape == (len(LANDMARKS),):
+        present = [n for n, p in zip(LANDMARKS, present) if (p if present.dtype == bool else p >= 0)]
+    have = set(present)
+    if not set(FRAME_POINTS) <= have:
+        return np.zeros(len(FEATURE_NAMES), bool)
+    return np.array([set(FEATURE_POINTS[n]) <= have for n in FEATURE_NAMES])
+
 UP = (0.0, 1.0, 0.0)
 FORWARD = (0.0, 0.0, 1.0)
 

@@ -96,12 +96,16 @@ def class_centroids(bank: Mapping, n_classes: int | None = None) -> tuple[np.nda
     return cent, present
 
 
-def character_classes(lib_feats_normalised, bank: Mapping) -> np.ndarray:
+def character_classes(lib_feats_normalised, bank: Mapping, mask=None) -> np.ndarray:
     """(P,) int8 class of each library pose (features relative to the character's neutral, already
     divided by the character's ``feature_scale``): the class of the nearest class centroid of the
-    human bank's normalised features (``bank``: ``features``, ``classes``, ``scale``, ``class_names``)."""
+    human bank's normalised features (``bank``: ``features``, ``classes``, ``scale``, ``class_names``).
+    ``mask`` ((F,) bool): compare on those features only (a face without a mouth: not on the mouth's)."""
     cent, present = class_centroids(bank)
     x = _normalised(lib_feats_normalised, 1.0)
+    if mask is not None:
+        m = np.asarray(mask, bool)
+        cent, x = cent * m, x * m
     d = ((x[:, None, :] - cent[None]) ** 2).sum(2)
     d[:, ~present] = np.inf
     return np.argmin(d, 1).astype(np.int8)

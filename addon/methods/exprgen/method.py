@@ -43,12 +43,23 @@ def _check_library(character, library) -> list:
             raise InputError(f"the pose library of '{character.name}' is stale: control {key} no longer exists "
                              f"(rebuild it: cli.py character prepare)")
         controls.append(c)
-    missing = [n for n, i in zip(F.LANDMARKS, library.landmark_ids) if i < 0]
-    essential = {"eye_outer_left", "eye_outer_right", "nose_tip", "lip_upper", "lip_lower"}
-    if essential & set(missing):
-        raise InputError(f"'{character.name}': landmark vertices missing for {', '.join(sorted(essential & set(missing)))}"
-                         f" - give them with --landmarks {character.name}=FILE.json "
-                         f"(docs/character-landmarks.md)")
+    # essential: what the features need, not a fixed list: the face frame's points (the four eye
+    # corners: origin, axes, scale) and the points of at least one primary signal (a face without a
+    # mouth or a nose, e.g. bar brows and sphere eyes, is driven through the signals it has)
+    missing = {n for n, i in zip(F.LANDMARKS, library.landmark_ids) if i < 0}
+    usable = F.measurable(np.asarray(library.landmark_ids))
+    frame = sorted(set(F.FRAME_POINTS) & missing)
+    primary = [n for n in F.PRIMARY_FEATURES if usable[F.F_INDEX[n]]]
+    if frame or not primary:
+        parts = []
+        if frame:
+            parts.append(f"landmark vertices missing for {', '.join(frame)} (the face frame and scale)")
+        if not primary:
+            needs = "; ".join(f"{n} needs {', '.join(sorted(set(F.FEATURE_POINTS[n]) & missing))}"
+                              for n in F.PRIMARY_FEATURES if set(F.FEATURE_POINTS[n]) & missing)
+            parts.append(f"landmark vertices missing for every primary signal ({needs})")
+        raise InputError(f"'{character.name}': {'; and '.join(parts)} - give them with --landmarks "
+                         f"{character.name}=FILE.json (docs/character-landmarks.md)")
     return controls
 
 
@@ -56,19 +67,34 @@ def landmark_report(library) -> dict:
     conf = {n: round(float(c), 3) for n, c, i in zip(F.LANDMARKS, library.landmark_confidence, library.landmark_ids)
             if i >= 0}
     low = [n for n, c in conf.items() if c < LOW_CONFIDENCE]
-    return {"landmark_confidence": conf, "landmarks_missing": [n for n, i in zip(F.LANDMARKS, library.landmark_ids)
-                                                               if i < 0],
-            "landmarks_unreliable": low}
+    usable = F.measurable(np.asarray(library.landmark_ids))
+    out = {"landmark_confidence": conf, "landmarks_missing": [n for n, i in zip(F.LANDMARKS, library.landmark_ids)
+                                                              if i < 0],
+           "landmarks_unreliable": low,
+           # the signals this face cannot show (their landmark points are missing): never driven
+           "signals_unavailable": [n for n, u in zip(F.FEATURE_NAMES, usable) if not u]}
+    if out["signals_unavailable"]:
+        out["landmarks_note"] = (f"no landmark points for {', '.join(out['landmarks_missing'])}: the character "
+                                 f"cannot show {', '.join(out['signals_unavailable'])}")
+    return out
 
 
-def human_features(source, rest: str | None = None, rest_expression: bool = True) -> tuple[np.ndarray, np.ndarray]:
+def held_features(coefficients: np.ndarray, gain: float = 1.0) -> np.ndarray:
+    """(N, F) features of held expressions (N, 52 coefficients) on ICT's average face, times ``gain``,
+    on the features whose rest is the track's typical value (the others rest at an extreme: 0)."""
+    typical = np.array([F.REST_PERCENTILE[n] == 50.0 for n in F.FEATURE_NAMES])
+    return np.where(typical[None], F.coefficient_features(coefficients) * float(gain), 0.0)
+
+
+def human_features(source, rest: str | None = None, rest_expression: bool = True,
+                   held_gain: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
     """((N, F) features of a track relative to its own neutral, (N, 52) coefficients).
 
     The track's own neutral removes the actor's identity (face proportions), but also any expression
     held through the whole take (a smile that never leaves). ``rest_expression`` adds that back as
     the estimator reads it: the features of each channel's ``REST_EXPRESSION_PERCENTILE``-th
     percentile over the track (what never goes away) on ICT's average face
-    (``features.coefficient_features``)."""
+    (``features.coefficient_features``), times ``held_gain``."""
     lm = source.landmarks()
     coeffs = source.coefficients()
     feats = F.geometric_features(F.human_points(lm))
@@ -80,8 +106,7 @@ def human_features(source, rest: str | None = None, rest_expression: bool = True
     if rest_expression:
         ok = np.isfinite(feats).all(1)
         held = np.nanpercentile(np.where(ok[:, None], coeffs, np.nan), REST_EXPRESSION_PERCENTILE, axis=0)
-        typical = np.array([F.REST_PERCENTILE[n] == 50.0 for n in F.FEATURE_NAMES])
-        out = out + np.where(typical, F.coefficient_features(held[None])[0], 0.0)
+        out = out + held_features(held[None], held_gain)[0]
     return out, coeffs
 
 
@@ -105,6 +130,8 @@ class ExprgenMethod(Method):
         Option("held_expression", "bool", True, "keep an expression the actor holds through the whole take "
                "(as the estimator reads it), instead of taking it as the actor's neutral face",
                label="Keep Held Expression"),
+        Option("held_gain", "float", 1.0, "gain on the held expression (a character may need a stronger smile "
+               "than the actor's to read as one)", label="Held Gain", minimum=0.0, maximum=5.0),
         Option("retrain", "bool", False, "train again even when a valid model is cached", ui=False),
     )
 
@@ -137,8 +164,13 @@ class ExprgenMethod(Method):
                               "controls": space.control_summary()}, **landmark_report(library)}
         return cls(character, settings, model, library, controls, report)
 
+    @property
+    def held_gain(self) -> float:
+        return float(self.settings_["held_gain"])
+
     def units(self, source) -> np.ndarray:
-        feats, coeffs = human_features(source, rest_expression=self.settings_["held_expression"])
+        feats, coeffs = human_features(source, rest_expression=self.settings_["held_expression"],
+                                       held_gain=self.held_gain)
         u = self.model.predict_units(feats, coeffs if self.model.use_coefficients else None,
                                      self.settings_["fit_geometry"])
         u[~np.isfinite(feats).all(1)] = np.nan

@@ -43,7 +43,10 @@ def library_features(library) -> tuple[np.ndarray, np.ndarray]:
     """((P, F) features of every pose relative to the neutral pose 0, (F,) the neutral's absolute)."""
     pts = F.character_points(library.landmarks)
     feats = F.geometric_features(pts)
-    if not np.isfinite(feats[0]).all():
+    # only the features whose landmark points the character has (a face without a mouth measures its
+    # brows and eyes; the others stay NaN and get weight 0 in ``character_space``)
+    usable = F.measurable(np.asarray(library.landmark_ids))
+    if not usable.any() or not np.isfinite(feats[0][usable]).all():
         raise InputError("the character's landmark vertices do not give a measurable neutral face "
                          "(missing landmarks?)")
     return F.relative(feats, feats[0]), feats[0]
@@ -140,17 +143,19 @@ def character_space(library, controls, bank: dict) -> CharacterSpace:
     values = np.asarray(library.values, np.float32)
     neutral = values[0]
     feats, _ = library_features(library)
-    ok = np.isfinite(feats).all(1)
+    usable = F.measurable(np.asarray(library.landmark_ids))     # features whose points the face has
+    ok = np.isfinite(feats[:, usable]).all(1)
     if ok.sum() < 2:
         raise InputError("the pose library has no measurable poses (landmark vertices missing)")
-    scale = learn.feature_scale(feats[ok])
-    weight = (np.clip((scale - EXPRESSIBLE) / EXPRESSIBLE, 0.0, 1.0) * F.FEATURE_WEIGHT).astype(np.float32)
+    scale = np.ones(feats.shape[1], np.float32)      # unmeasurable features: 1 (weight 0 below)
+    scale[usable] = learn.feature_scale(feats[ok][:, usable])
+    weight = (np.clip((scale - EXPRESSIBLE) / EXPRESSIBLE, 0.0, 1.0) * F.FEATURE_WEIGHT * usable).astype(np.float32)
     if weight.sum() == 0:
         raise InputError("no control moves the face's landmark points: controls that do not move the face "
                          "cannot be learned (check the landmarks and the control ranges)")
     u = unit_values(values, neutral, lo, hi)
     norm = np.nan_to_num(feats / scale) * weight
-    classes = learn.character_classes(norm, bank)
+    classes = learn.character_classes(norm, bank, mask=None if usable.all() else usable)
     jac = _fit_forward(u[ok], norm[ok])
     return CharacterSpace([str(k) for k in library.keys], lo, hi, neutral, u, feats, scale, weight, classes,
                           jac.astype(np.float32), library.character_hash or _hash(values, library.landmarks))

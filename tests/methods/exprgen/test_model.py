@@ -241,18 +241,55 @@ def test_character_space_refuses_controls_that_do_not_move_the_face(bank):
 
 
 def test_check_library_refusals():
-    controls, library = make_library(missing=("nose_tip", "chin"))
+    controls, library = make_library(missing=("eye_inner_left", "chin"))
     character = Character("synth", list(controls))
     with pytest.raises(InputError) as err:
         EM._check_library(character, library)
     msg = str(err.value)
-    assert "nose_tip" in msg and "--landmarks synth=" in msg and "chin" not in msg   # chin is not essential
-    # a missing non-essential landmark alone is accepted
+    # the face frame's points are essential, chin is not
+    assert "eye_inner_left" in msg and "--landmarks synth=" in msg and "chin" not in msg
+    # essential = what the features need: the frame and one primary signal; a face without a nose or a
+    # mouth (the robot: brows and eyes) is accepted, a face with the frame only is not
     assert EM._check_library(character, make_library(missing=("chin",))[1]) == controls
+    assert EM._check_library(character, make_library(missing=("nose_tip", "chin"))[1]) == controls
+    no_mouth = ("nose_tip", "nostril_left", "nostril_right", "mouth_corner_left", "mouth_corner_right",
+                "lip_upper", "lip_lower", "chin")
+    assert EM._check_library(character, make_library(missing=no_mouth)[1]) == controls
+    frame_only = set(F.LANDMARKS) - set(F.FRAME_POINTS)
+    with pytest.raises(InputError, match="every primary signal") as err:
+        EM._check_library(character, make_library(missing=tuple(frame_only))[1])
+    assert "mouth_opening needs lip_lower, lip_upper" in str(err.value)
     with pytest.raises(InputError, match="pose library"):
         EM._check_library(character, None)
     with pytest.raises(InputError, match="stale.*synth:browUpR"):
         EM._check_library(Character("synth", [c for c in controls if c.name != "browUpR"]), library)
+
+
+def test_face_without_a_mouth_trains_on_the_signals_it_has(bank):
+    no_mouth = ("nose_tip", "nostril_left", "nostril_right", "mouth_corner_left", "mouth_corner_right",
+                "lip_upper", "lip_lower", "chin")
+    controls, library = make_library(missing=no_mouth)
+    usable = F.measurable(library.landmark_ids)
+    assert [n for n, u in zip(F.FEATURE_NAMES, usable) if u] == [
+        "brow_height_left", "brow_height_right", "brow_inner_raise_left", "brow_inner_raise_right",
+        "brow_inner_distance", "eyelid_opening_left", "eyelid_opening_right"]
+    assert not F.measurable(set(F.LANDMARKS) - {"eye_inner_right"}).any()    # no frame, nothing
+    space = M.character_space(library, controls, bank)
+    assert not space.weight[~usable].any() and np.isfinite(space.scale).all() and np.isfinite(space.jac).all()
+    model = M.train(space, bank, SETTINGS)
+    assert "mouth_opening" not in model.metrics["features_used"]
+    summary = space.control_summary()
+    assert summary["synth:eyeCloseL"].startswith("eyelid_opening_left -")
+    assert summary["synth:mouthOpen"] == "no measurable effect on the face features"   # its points are missing
+    x = np.zeros((2, len(F.FEATURE_NAMES)), np.float32)
+    x[1, F.F_INDEX["eyelid_opening_left"]] = -float(model.scale_h[F.F_INDEX["eyelid_opening_left"]])
+    x[:, F.F_INDEX["mouth_opening"]] = 1.0                  # the human's mouth is ignored
+    out = model.predict(x, None)
+    j = [c.name for c in controls].index("eyeCloseL")
+    assert out[1, j] > out[0, j] + 0.3 and out[:, [c.name for c in controls].index("mouthOpen")].max() < 0.05, out
+    rep = EM.landmark_report(library)
+    assert rep["landmarks_missing"] == [n for n in F.LANDMARKS if n in no_mouth]
+    assert "mouth_opening" in rep["signals_unavailable"] and "cannot show" in rep["landmarks_note"]
 
 
 def test_method_build_caches_the_model(bank, tmp_path):
