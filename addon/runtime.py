@@ -94,3 +94,24 @@ def load(name: str, threads: int | None = None) -> Model:
                     raise ModelError(f"model '{name}' does not match its recorded sha256; rebuild the models")
             model = _sessions[key] = Model(path, threads)
         return model
+
+
+def data_file(name: str) -> Path:
+    """A committed data file ``models/<name>.npz`` (e.g. ``trained/exprgen_human_bank``), checked once
+    per process against the ``sha256`` of the ``<name>.json`` written beside it by its build script."""
+    path = MODELS_DIR / f"{name}.npz"
+    with _lock:
+        if name in _checked:
+            return path
+        if not path.exists():
+            raise ModelError(f"data file '{name}' is missing ({path})")
+        sidecar = path.with_suffix(".json")
+        if sidecar.exists():
+            expected = json.loads(sidecar.read_text()).get("sha256")
+            if expected and hashlib.sha256(path.read_bytes()).hexdigest() != expected:
+                raise ModelError(f"data file '{name}' does not match its recorded sha256 ({sidecar})")
+        _checked.add(name)
+    return path
+
+
+_checked: set[str] = set()

@@ -32,7 +32,7 @@ from ..addon.methods.exprgen import library as lib
 from ..addon.progress import Cancelled, Progress
 from . import api, landmarks
 from .common import chosen_file, refuse, report_error, report_status
-from .progress_ui import ProgressDisplay
+from .progress_ui import ModalJob
 from .properties import active_target, method_settings
 
 LEARNED = ("exprgen", "cmlp")
@@ -370,7 +370,7 @@ class LibraryJob:
         return report_status(op, context, self.summary())
 
 
-class MIMIC_OT_library_build(_ForObject, Operator):
+class MIMIC_OT_library_build(ModalJob, _ForObject, Operator):
     """Build the target's pose library (what each control does to the face), or load it from the
     cache; Esc cancels"""
     bl_idname = "mimic.library_build"
@@ -406,15 +406,7 @@ class MIMIC_OT_library_build(_ForObject, Operator):
             self.job = self._job(context)
         except Exception as exc:
             return report_error(self, exc, "Building the pose library failed")
-        _RUNNING.append(self.job)
-        self.display = ProgressDisplay(context, f"Pose library of {self.job.name}")
-        context.window_manager.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
-
-    def _end(self, context):
-        self.display.end(context)
-        if self.job in _RUNNING:
-            _RUNNING.remove(self.job)
+        return self.start_modal(context, self.job, _RUNNING, f"Pose library of {self.job.name}")
 
     def modal(self, context, event):
         if event.type == 'ESC' and event.value == 'PRESS':

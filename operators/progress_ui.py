@@ -59,3 +59,21 @@ class ProgressDisplay:
         self.wm.progress_end()
         set_status(context, None)
         redraw_sidebar(context)
+
+
+class ModalJob:
+    """Mixin for the modal operators that run one job with a progress display: ``start_modal``
+    registers the job (``running``: the module's list of running jobs, so unregistering can cancel
+    them) and the timer; ``_end`` removes both."""
+
+    def start_modal(self, context, job, running: list, title: str):
+        self.job, self._running = job, running
+        running.append(job)
+        self.display = ProgressDisplay(context, title)
+        context.window_manager.modal_handler_add(self)
+        return {'RUNNING_MODAL'}
+
+    def _end(self, context):
+        self.display.end(context)
+        if self.job in self._running:
+            self._running.remove(self.job)

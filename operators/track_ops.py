@@ -22,7 +22,7 @@ from ..addon.progress import Cancelled, Progress
 from ..addon.io.video import IMAGE_EXTENSIONS
 from . import api, state
 from .common import refuse, report_error, report_status
-from .progress_ui import ProgressDisplay
+from .progress_ui import ModalJob
 
 _RUNNING: list["TrackJob"] = []      # the job of the running modal operator (at most one)
 
@@ -128,7 +128,7 @@ def finish(op: Operator, context, job: TrackJob) -> set:
     return result
 
 
-class MIMIC_OT_track(Operator):
+class MIMIC_OT_track(ModalJob, Operator):
     """Track every face in the source clip (Esc cancels)"""
     bl_idname = "mimic.track"
     bl_label = "Track"
@@ -157,15 +157,7 @@ class MIMIC_OT_track(Operator):
         except MimicError as exc:
             return report_error(self, exc)
         self.job.start()
-        _RUNNING.append(self.job)
-        self.display = ProgressDisplay(context, f"Tracking {Path(self.job.path).name}")
-        context.window_manager.modal_handler_add(self)
-        return {'RUNNING_MODAL'}
-
-    def _end(self, context):
-        self.display.end(context)
-        if self.job in _RUNNING:
-            _RUNNING.remove(self.job)
+        return self.start_modal(context, self.job, _RUNNING, f"Tracking {Path(self.job.path).name}")
 
     def modal(self, context, event):
         if event.type == 'ESC' and event.value == 'PRESS':

@@ -50,7 +50,8 @@ from mimic.addon.retarget import core  # noqa: E402
 SHARED = ROOT.parent / "shared" / "data"
 CHARACTERS = (("ict_head", "ict_head.blend"), ("valid_asian_f1_head", "valid_asian_f1_head.blend"),
               ("lapin", "lapin.blend"), ("koala", "koala.blend"), ("tiger", "tiger.blend"),
-              ("kangaroo", "kangaroo.blend"))
+              ("kangaroo", "kangaroo.blend"), ("robot_expressive", "robot_expressive.blend"))
+HAND_LANDMARKS = {"robot_expressive": "training.robot_landmarks"}   # its screen face has no face for the landmark model
 SECONDARY = "lapin"
 FER_CHARACTERS = ("ict_head", "valid_asian_f1_head")
 OPTS_OVERRIDE: dict = {}      # exprgen options for experiments (python -c ...; the command uses the defaults)
@@ -58,6 +59,7 @@ CLIPS = ("obama.mp4", "short_hamilton_clip.mp4")
 SIGNALS = ("mouth_opening", "eyelid_opening_left", "eyelid_opening_right", "lip_corner_height_left",
            "lip_corner_height_right", "brow_height_left", "brow_height_right")
 EYES = ("eyelid_opening_left", "eyelid_opening_right")
+SIDE_MOTION = 0.01       # inter-ocular distances: least std of both of the actor's signals for a side check
 PAIRS = (("eyelid_opening_left", "eyelid_opening_right"), ("lip_corner_height_left", "lip_corner_height_right"),
          ("brow_height_left", "brow_height_right"))
 
@@ -83,7 +85,8 @@ def human_signals(tracks) -> tuple[dict, dict]:
     for eye in EYES:
         opening = neutral[F.F_INDEX[eye]]
         blinks[eye] = bool(np.nanmin(rel[:, F.F_INDEX[eye]]) < -0.5 * opening)
-    return series, {"frames": int(present.sum()), "blinks": blinks, "track": track.id}
+    motion = {s: float(np.nanstd(series[s])) for s in SIGNALS}
+    return series, {"frames": int(present.sum()), "blinks": blinks, "track": track.id, "motion": motion}
 
 
 def character_signals(obj, controls, values: np.ndarray, landmark_ids: np.ndarray) -> dict:
@@ -94,8 +97,12 @@ def character_signals(obj, controls, values: np.ndarray, landmark_ids: np.ndarra
     from mimic.addon.methods.exprgen.library import neutral_values
     neutral = neutral_values(controls)[None].astype(np.float64)
     rows = np.concatenate([neutral, values[ok]]) if ok.any() else neutral
-    pos = evaluate_poses(obj, controls, rows.astype(np.float32), landmark_ids)
-    feats = F.geometric_features(F.character_points(pos))
+    ids = np.asarray(landmark_ids)
+    have = ids >= 0
+    pos = np.full((len(rows), len(ids), 3), np.nan, np.float32)
+    pos[:, have] = evaluate_poses(obj, controls, rows.astype(np.float32), ids[have])
+    with np.errstate(all="ignore"):
+        feats = F.geometric_features(F.character_points(pos))
     rel = F.relative(feats[1:], feats[0])
     out = np.full((n, feats.shape[1]), np.nan)
     out[ok] = rel
@@ -115,6 +122,8 @@ def score(human: dict, char: dict, facts: dict) -> dict:
     for left, right in PAIRS:
         if left in EYES and not (facts["blinks"][left] or facts["blinks"][right]):
             continue
+        if min(np.nanstd(human[left]), np.nanstd(human[right])) < SIDE_MOTION:
+            continue                 # the actor barely moves this pair: no side to tell
         same = np.nanmean([pearson(human[left], char[left]), pearson(human[right], char[right])])
         cross = np.nanmean([pearson(human[left], char[right]), pearson(human[right], char[left])])
         sides[left.rsplit("_", 1)[0]] = {"same": float(same), "cross": float(cross), "swapped": bool(cross > same + 0.05)}
@@ -200,6 +209,7 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
         log=print) -> dict:
     import bpy
 
+    from mimic.addon.errors import InputError
     from mimic.operators import api
     from mimic.operators.character_analysis import auto_landmarks
     from mimic.operators.scene_data import describe
@@ -226,14 +236,24 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
     for name, blend in chars:
         bpy.ops.wm.open_mainfile(filepath=str(characters / blend))
         obj = next(o for o in bpy.data.objects if o.type == "MESH" and o.data.shape_keys is not None)
-        found = auto_landmarks(obj, size=LANDMARK_SIZE)
-        ids = found.ids()
-        box = render_face_box(found)
+        given = None
+        if name in HAND_LANDMARKS:                   # no face on the render: landmarks from its geometry
+            from mimic.addon.methods.exprgen import library as lib
+            vertices = __import__(HAND_LANDMARKS[name], fromlist=["find"]).find(obj)[0]
+            given = {obj.name: str(lib.save_landmarks(cache / f"{name}.landmarks.json", vertices))}
+            ids, box = lib.landmark_array(vertices), None
+        else:
+            found = auto_landmarks(obj, size=LANDMARK_SIZE)
+            ids = found.ids()
+            box = render_face_box(found)
         with_fer = name in FER_CHARACTERS
         res = {"keys": len(obj.data.shape_keys.key_blocks) - 1, "arkit": {}, "exprgen": {}, "fer": {}}
         character = describe(obj)
-        arkit = api.build_method(obj, character, "arkit")
-        for clip in clips:
+        try:
+            arkit = api.build_method(obj, character, "arkit")
+        except InputError as exc:                     # e.g. emotion keys: no name to match
+            arkit, res["arkit_refused"] = None, str(exc).split(":")[0]
+        for clip in clips if arkit is not None else ():
             controls, values = _clip_values(arkit, tracks[clip], options)
             res["arkit"][clip] = score(human[clip][0], character_signals(obj, controls, values, ids), human[clip][1])
             if with_fer:
@@ -244,7 +264,7 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
         folder = cache / name
         shutil.rmtree(folder, ignore_errors=True)
         t0 = time.perf_counter()
-        method = api.build_method(obj, character, "exprgen", opts, cache_dir=folder)
+        method = api.build_method(obj, character, "exprgen", opts, cache_dir=folder, landmarks=given)
         res["prepare_train_s"] = time.perf_counter() - t0
         res["train"] = {k: v for k, v in method.build_report["exprgen"].items() if k != "controls"}
         res["controls"] = {k.split(":", 1)[1] + f" ({mapping[k.split(':', 1)[1]]})": v
@@ -272,7 +292,7 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
         out["characters"][name] = res
         built[name] = (method, blend, ids)
         log(f"{name}: prepare + train {res['prepare_train_s']:.1f} s; mean r arkit "
-            f"{[round(res['arkit'][c]['mean_r'], 3) for c in clips]} exprgen "
+            f"{[round(res['arkit'][c]['mean_r'], 3) for c in clips if c in res['arkit']]} exprgen "
             f"{[round(res['exprgen'][c]['mean_r'], 3) for c in clips]}")
     # C-MLP: the name-blind ICT head -> the animal (its own file reopened: primary data stay in the model)
     if "ict_head" in built and SECONDARY in built:
@@ -303,19 +323,24 @@ def report(r: dict) -> str:
              "Per clip (main track, `mediapipe` estimator, default One Euro filter) the Pearson r between the "
              "human's geometric signal and the same signal measured on the character's evaluated mesh. "
              "*arkit*: original names; *exprgen*: every shape key renamed `k07`, `k31`, ... in shuffled order. "
-             "Eye signals count only where the clip has blinks. Gates (issue 9): mouth r ≥ 0.8, eyes r ≥ 0.7 "
+             "Eye signals count only where the clip has blinks; 'sides' compares the same-side and crossed correlations of each left/right pair the actor moves (both signals' std ≥ 0.01 inter-ocular distances). Gates (issue 9): mouth r ≥ 0.8, eyes r ≥ 0.7 "
              "where the clip blinks, sides never swapped, exprgen mean r ≥ arkit mean r per character; "
              "C-MLP r ≥ 0.7 and within 0.1 of exprgen on the animal; prepare + train ≤ 3 min (11 keys), "
              "≤ 10 min (65 keys); inference ≤ 0.2 ms per frame per character.", ""]
     for c in clips:
         f = r["clips"][c]
         lines.append(f"- {c}: {f['frames']} frames with the face; blinks: left {f['blinks']['eyelid_opening_left']}, "
-                     f"right {f['blinks']['eyelid_opening_right']}; the human signals' own jitter {_f(f['jitter'], 4)}")
+                     f"right {f['blinks']['eyelid_opening_right']}; the human signals' own jitter {_f(f['jitter'], 4)}; "
+                     f"their std (inter-ocular distances): " + ", ".join(f"{k} {v:.3f}" for k, v in f["motion"].items()))
     lines += ["", "| character | keys | clip | method | mouth | eye L | eye R | corner L | corner R | brow L | brow R "
               "| mean r | jitter | sides |", "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, res in r["characters"].items():
         for c in clips:
             for m in ("arkit", "exprgen"):
+                if c not in res[m]:
+                    lines.append(f"| {name} | {res['keys']} | {c} | {m} | " + " | ".join("–" for _ in SIGNALS)
+                                 + f" | – | – | refused: {res.get('arkit_refused', '?')} |")
+                    continue
                 s = res[m][c]
                 sw = "swapped: " + ", ".join(k for k, v in s["sides"].items() if v["swapped"]) \
                     if any(v["swapped"] for v in s["sides"].values()) else "ok"

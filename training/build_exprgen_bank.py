@@ -17,6 +17,8 @@ card ``models/exprgen_human_bank.md``.
 from __future__ import annotations
 
 import argparse
+import hashlib
+import json
 import sys
 import time
 from pathlib import Path
@@ -242,7 +244,20 @@ def card(bank: dict, command: str, seconds: float, path: Path) -> str:
 {chr(10).join(rows)}
 
 - **Limits:** synthetic ICT faces only; the classes are rule-derived prototypes (FACS-like), not
-  human perception ratings; lip_upper / lip_lower are MediaPipe's inner-lip points 13 / 14.
+  human perception ratings; lip_upper / lip_lower are MediaPipe's outer-lip points 0 / 17 (the
+  inner-lip points 13 / 14 back-project onto the lower lip of a closed-mouth character render).
+- **Use / metrics:** the `exprgen` method's training set (retrieval + regression,
+  `addon/methods/exprgen/model.py`) and its class centroids (the geometry critic); the matching
+  weights were chosen on held-out identities of this bank; measured results on real clips:
+  docs/benchmarks.md, exprgen section. sha256 in `exprgen_human_bank.json` (checked on load).
+
+## `models/trained/exprgen_ict_points.npz` (same script)
+
+The 20 named points on ICT's mean-identity face in its head frame (cm): the neutral `p0` (20, 3) and
+each of the 53 ICT expressions' displacement at weight 1 (`deltas`, 53 x 20 x 3), with the ARKit
+channel feeding each (`arkit_index`). `features.coefficient_features` puts an estimator's 52
+coefficients on this average face (the expression held through a take). Derived from the MIT-licensed
+ICT FaceKit model; noise-free; {POINTS.stat().st_size if POINTS.exists() else 0} bytes; sha256 in `exprgen_ict_points.json`.
 """
 
 
@@ -258,6 +273,11 @@ def main(argv=None) -> None:
     a.out.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(a.out, **bank)
     np.savez_compressed(a.out.with_name(POINTS.name), **ict_points())
+    for f in (a.out, a.out.with_name(POINTS.name)):      # sidecars: runtime.data_file checks the sha256
+        f.with_suffix(".json").write_text(json.dumps({"name": f.stem, "file": f.name, "bytes": f.stat().st_size,
+                                                      "sha256": hashlib.sha256(f.read_bytes()).hexdigest(),
+                                                      "made_by": "python training/build_exprgen_bank.py"},
+                                                     indent=1) + "\n")
     seconds = time.time() - t0
     command = "python training/build_exprgen_bank.py" + (f" --identities {a.identities}" if a.identities != 300 else "") \
         + (f" --seed {a.seed}" if a.seed else "")

@@ -8,7 +8,8 @@ MIT licence, rendered here):
 1. A synthetic performance: ict_head.blend's shape keys set directly through six key poses
    (neutral, jaw open, smile, left-eye blink, brows up, frown; each reached in 3 frames and held 3,
    36 frames), rendered with Cycles CPU (256 px, front orthographic camera, three sun lights, all
-   removed afterwards) to an image sequence in a temporary folder.
+   removed afterwards; the eyelash material made transparent in memory, see ``render_actor``) to an
+   image sequence in a temporary folder.
 2. That folder tracked with Mimic's own tracker (``api.track``), then retargeted with the
    ``exprgen`` method onto two **name-blind** characters: koala.blend and
    valid_asian_f1_head.blend with every shape key renamed ``k00``, ``k01``, ... in shuffled order
@@ -20,8 +21,10 @@ MIT licence, rendered here):
    model says the control does (``build_report["exprgen"]["controls"]``) and, in grey, the key's
    hidden original name (the ground truth the model never saw).
 
-``--keep DIR`` keeps the actor frames, the tracks and the caches in DIR (default: a temporary
-folder, removed at the end).
+``--keep DIR`` keeps the actor frames and the caches in DIR (default: a temporary folder, removed
+at the end); a second run with the same DIR reuses the frames and the trained models.
+
+ExprGen runs with *Keep Held Expression* off (``OPTIONS`` below says why).
 """
 import argparse
 import math
@@ -70,6 +73,11 @@ KEY_POSES = (
 )
 RAMP, HOLD = 3, 3                                    # frames to reach a pose, frames it is held
 SHOWN = [k * (RAMP + HOLD) + RAMP for k in range(1, len(KEY_POSES))]   # a held frame of each expression
+# Keep Held Expression off: on this synthetic take the estimator reads the ICT head's neutral face as
+# holding eyeSquint 0.2-0.3, eyeLookDown 0.4 and browDown 0.35-0.4 (its median over the take), which the
+# default adds back as a held expression: the characters' eyes then stay 35-80 % shut in every frame
+# (measured: koala's eye keys 0.34-0.83 at the jaw-open and smile frames, 0.01-0.26 with it off)
+OPTIONS = {"held_expression": False}
 TARGETS = (("koala", "koala.blend", "koala"), ("VALID head", "valid_asian_f1_head.blend", "valid_asian_f1_head"))
 
 
@@ -160,9 +168,9 @@ def retarget(tracks, blend: str, obj_name: str, cache: Path, seed: int, log, she
     obj = bpy.data.objects[obj_name]
     mapping = name_blind(obj, seed)
     t0 = time.perf_counter()
-    method = api.build_method(obj, describe(obj), "exprgen", cache_dir=cache)
+    method = api.build_method(obj, describe(obj), "exprgen", OPTIONS, cache_dir=cache)
     built_s = time.perf_counter() - t0
-    sol = core.solve_track(method, tracks, tracks.main_track(), core.RetargetOptions(method="exprgen"))
+    sol = core.solve_track(method, tracks, tracks.main_track(), core.RetargetOptions(method="exprgen", method_options=OPTIONS))
     keep = [j for j, c in enumerate(sol.controls) if c.kind == "shape_key"]
     controls = [sol.controls[j] for j in keep]
     values = np.asarray(sol.values[:, keep], np.float32)
@@ -283,8 +291,14 @@ def main():
     frames_dir = work / "actor"
     frames_dir.mkdir(parents=True, exist_ok=True)
     try:
-        actor = render_actor(frames_dir)
-        log(f"actor: {len(actor)} frames rendered to {frames_dir}")
+        n = len(performance()[1])
+        done = [frames_dir / f"frame_{i:04d}.png" for i in range(n)]
+        if args.keep is not None and all(p.exists() for p in done):
+            actor = [cv2.imread(str(p)) for p in done]     # --keep: the frames of an earlier run
+            log(f"actor: {n} frames reused from {frames_dir}")
+        else:
+            actor = render_actor(frames_dir)
+            log(f"actor: {len(actor)} frames rendered to {frames_dir}")
         tracks = api.track(frames_dir, fps=FPS)
         track = tracks.main_track()
         log(f"tracked: {len(tracks.tracks)} track(s), main track {len(track.frames)}/{tracks.frame_count} frames")

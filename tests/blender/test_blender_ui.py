@@ -453,7 +453,8 @@ def test_modal_track_no_face_and_cancel(scene, tmp_path, models_dir):
     from mimic.operators.progress_ui import ProgressDisplay
     scene.mimic.source_path = str(blank_frames(tmp_path / "blank"))
     job = track_ops.make_job(scene).start()
-    op = FakeOperator(track_ops.MIMIC_OT_track, job=job, display=ProgressDisplay(bpy.context, "Tracking blank"))
+    op = FakeOperator(track_ops.MIMIC_OT_track, job=job, display=ProgressDisplay(bpy.context, "Tracking blank"),
+                      _running=track_ops._RUNNING)
     track_ops._RUNNING.append(job)
     assert not bpy.ops.mimic.track.poll()                   # one tracking run at a time
     job.join(60)
@@ -463,7 +464,8 @@ def test_modal_track_no_face_and_cancel(scene, tmp_path, models_dir):
     # Esc: the progress callback returns False at the next frame and nothing changes
     job = track_ops.make_job(scene)
     job.cancel()
-    op = FakeOperator(track_ops.MIMIC_OT_track, job=job.start(), display=ProgressDisplay(bpy.context, "Tracking"))
+    op = FakeOperator(track_ops.MIMIC_OT_track, job=job.start(), display=ProgressDisplay(bpy.context, "Tracking"),
+                      _running=track_ops._RUNNING)
     assert track_ops.MIMIC_OT_track.modal(op, bpy.context, ESC) == {"CANCELLED"}
     assert "cancelled" in op.reports[-1][1] and job.finished
     assert job.tracks is None and scene.mimic.tracked.source == "" and not state.has_tracks(scene)

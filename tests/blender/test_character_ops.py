@@ -131,7 +131,8 @@ def test_modal_build_steps_and_esc_writes_nothing(koala, tmp_path, monkeypatch):
     def operator():
         job = character_ops.LibraryJob.from_scene(bpy.context.scene, cache_dir=str(tmp_path), renders=2)
         character_ops._RUNNING.append(job)
-        return FakeOperator(cls, job=job, display=ProgressDisplay(bpy.context, "Pose library of koala"))
+        return FakeOperator(cls, job=job, display=ProgressDisplay(bpy.context, "Pose library of koala"),
+                            _running=character_ops._RUNNING)
 
     op = operator()
     assert not bpy.ops.mimic.library_build.poll()                      # one build at a time

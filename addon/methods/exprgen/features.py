@@ -270,7 +270,7 @@ def rest_neutral(features, percentiles: Mapping[str, float] | None = None) -> np
 
 def _ict_points():
     from ... import runtime  # noqa: PLC0415
-    path = runtime.MODELS_DIR / "trained" / "exprgen_ict_points.npz"
+    path = runtime.data_file("trained/exprgen_ict_points")
     with np.load(path, allow_pickle=False) as z:
         return z["p0"].astype(np.float64), z["deltas"].astype(np.float64), z["arkit_index"].astype(int)
 

@@ -28,7 +28,7 @@ def load_bank(path: str | Path | None = None) -> dict[str, np.ndarray]:
     """The human expression bank (``models/trained/exprgen_human_bank.npz``; model card beside it)."""
     if path is None:
         from ... import runtime  # noqa: PLC0415
-        path = runtime.MODELS_DIR / f"{BANK}.npz"
+        path = runtime.data_file(BANK)
     with np.load(path, allow_pickle=False) as d:
         return {k: d[k] for k in d.files}
 

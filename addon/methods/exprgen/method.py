@@ -21,6 +21,9 @@ from . import model as M
 
 LOW_CONFIDENCE = 0.5
 REST = "percentile"        # the human track's neutral: "percentile" (features.rest_neutral) or "coefficients"
+# eyelids are left out of the held expression: an eye is not held half shut through a take, and the
+# estimator's steady blink / squint reading on open eyes (obama: eyeBlinkLeft 0.24) would close one
+HELD_EXCLUDED = ("eyelid_opening_left", "eyelid_opening_right")
 REST_EXPRESSION_PERCENTILE = 50.0   # held expression: the estimator's typical reading over the take
 
 
@@ -82,7 +85,7 @@ def landmark_report(library) -> dict:
 def held_features(coefficients: np.ndarray, gain: float = 1.0) -> np.ndarray:
     """(N, F) features of held expressions (N, 52 coefficients) on ICT's average face, times ``gain``,
     on the features whose rest is the track's typical value (the others rest at an extreme: 0)."""
-    typical = np.array([F.REST_PERCENTILE[n] == 50.0 for n in F.FEATURE_NAMES])
+    typical = np.array([F.REST_PERCENTILE[n] == 50.0 and n not in HELD_EXCLUDED for n in F.FEATURE_NAMES])
     return np.where(typical[None], F.coefficient_features(coefficients) * float(gain), 0.0)
 
 

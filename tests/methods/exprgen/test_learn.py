@@ -149,3 +149,28 @@ def test_bank_features_predict_coefficients_and_classes(bank):
     assert (err < 0.3 * y[test].var(0)).all(), err
     cls = L.character_classes(bank["features"][test] / bank["scale"], bank)
     assert (cls == bank["classes"][test]).mean() > 0.6
+
+
+def test_shipped_data_files_are_checked_against_their_sha256(tmp_path, monkeypatch):
+    import hashlib
+    import json
+
+    from mimic.addon import runtime
+    from mimic.addon.errors import ModelError
+
+    np.savez(tmp_path / "bank.npz", x=np.arange(3))
+    digest = hashlib.sha256((tmp_path / "bank.npz").read_bytes()).hexdigest()
+    (tmp_path / "bank.json").write_text(json.dumps({"sha256": digest}))
+    monkeypatch.setattr(runtime, "MODELS_DIR", tmp_path)
+    monkeypatch.setattr(runtime, "_checked", set())
+    assert runtime.data_file("bank") == tmp_path / "bank.npz"
+    np.savez(tmp_path / "other.npz", x=np.arange(4))
+    (tmp_path / "other.json").write_text(json.dumps({"sha256": digest}))     # the wrong hash
+    with pytest.raises(ModelError, match="does not match its recorded sha256"):
+        runtime.data_file("other")
+    with pytest.raises(ModelError, match="missing"):
+        runtime.data_file("absent")
+    # the committed bank and ICT points match their sidecars
+    monkeypatch.setattr(runtime, "MODELS_DIR", ROOT / "models")
+    runtime.data_file("trained/exprgen_human_bank")
+    runtime.data_file("trained/exprgen_ict_points")
