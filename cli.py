@@ -193,6 +193,11 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--fps", type=float, default=None, help="frame rate of an image sequence or CSV (default 30 / inferred); "
                                                           "a video keeps its own unless --force-fps")
     r.add_argument("--force-fps", action="store_true", help="let --fps retime a --video")
+    r.add_argument("--take", default=None, metavar="NAME",
+                   help="name of the take this bake makes: an NLA track per animated datablock, the newest solo "
+                        "and active (default: the clip and the date and time)")
+    r.add_argument("--replace-take", action="store_true",
+                   help="overwrite the take of that name (without --take: the current take) instead of adding one")
     r.add_argument("--out", required=True, help="output .blend (written only on success)")
     r.add_argument("--report", help="REPORT.json: per target the channels and frames keyed, unmatched channels, "
                                     "frames with no face")
@@ -239,14 +244,55 @@ def _check_writable(target: Path) -> None:
     import os
     from mimic.addon.errors import OutputError
 
-    if target.is_dir():
-        raise OutputError(f"cannot write {target}: it is a folder; give a file name")
     try:
+        if target.is_dir():
+            raise OutputError(f"cannot write {target}: it is a folder; give a file name")
         target.parent.mkdir(parents=True, exist_ok=True)
+        if not os.access(target.parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+            raise OutputError(f"cannot write {target}: permission denied")
+        # os.access says yes to root everywhere (/proc, read-only mounts): create the file for real
+        if target.exists():
+            open(target, "ab").close()              # appending nothing: the file is left as it was
+        else:
+            open(target, "xb").close()
+            target.unlink()
     except OSError as exc:
         raise OutputError(f"cannot write {target}: {exc.strerror or exc}") from None
-    if not os.access(target.parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
-        raise OutputError(f"cannot write {target}: permission denied")
+    except ValueError as exc:                       # e.g. a NUL byte in the name
+        raise OutputError(f"cannot write {target}: invalid file name ({exc})") from None
+
+
+def _check_writable_dir(folder: Path) -> None:
+    """Fail early when an output folder cannot be created or written into."""
+    import tempfile
+    from mimic.addon.errors import OutputError
+
+    try:
+        if folder.exists() and not folder.is_dir():
+            raise OutputError(f"cannot write into {folder}: it is a file, not a folder")
+        folder.mkdir(parents=True, exist_ok=True)
+        tempfile.TemporaryFile(dir=folder).close()
+    except OSError as exc:
+        raise OutputError(f"cannot write into {folder}: {exc.strerror or exc}") from None
+    except ValueError as exc:
+        raise OutputError(f"cannot write into {folder}: invalid folder name ({exc})") from None
+
+
+class _writing:
+    """``with _writing(path): ...``: an OSError while writing ``path`` (disk full, a folder made
+    read-only mid-run) becomes an OutputError naming the file, so the CLI exits 2 with one line."""
+
+    def __init__(self, target: Path):
+        self.target = target
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, exc, tb):
+        if kind is not None and issubclass(kind, OSError):
+            from mimic.addon.errors import OutputError
+            raise OutputError(f"cannot write {self.target}: {exc.strerror or exc}") from None
+        return False
 
 
 def _check_video_fps(path, fps, force: bool) -> None:
@@ -290,11 +336,13 @@ def cmd_track(mimic, args) -> int:
         track = result.track(args.face)
     elif result.tracks:
         track = result.main_track()
-    tracks_mod.save(result, out)
+    with _writing(out):
+        tracks_mod.save(result, out)
     print(f"wrote {out} ({len(result.tracks)} track(s), {_frames_line(result)})", file=sys.stderr)
     if args.csv:
         dense = result.dense(track)
-        livelink.write_track_csv(args.csv, result.fps, dense)
+        with _writing(Path(args.csv)):
+            livelink.write_track_csv(args.csv, result.fps, dense)
         label = f"track {track.id}" if track is not None else "no face"
         print(f"wrote {args.csv} ({label})", file=sys.stderr)
     return 0
@@ -309,6 +357,13 @@ def _pairs(args) -> list[tuple[int | None, str]]:
         if not sep or not face.strip().lstrip("-").isdigit() or not obj:
             raise InputError(f"--face expects TRACK_ID=OBJECT, got '{item}'")
         pairs.append((int(face), obj))
+    seen: dict[str, str] = {}
+    for face, obj in pairs:          # a second bake of one object would silently replace the first
+        given = "--target" if face is None else f"--face {face}={obj}"
+        if obj in seen:
+            raise InputError(f"'{obj}' is driven twice ({seen[obj]} and {given}): one track per object; "
+                             f"give each object once")
+        seen[obj] = given
     if not pairs:
         raise InputError("give at least one --target OBJECT or --face TRACK_ID=OBJECT")
     return pairs
@@ -331,8 +386,23 @@ def _landmark_files(items: list[str]) -> dict[str, str]:
 def _summary(name: str, rep: dict) -> None:
     unmatched = rep.get("unmatched_channels")
     tail = f"; unmatched: {len(unmatched)} channels" if unmatched is not None else ""
+    if rep.get("unknown_sources"):
+        tail += f"; unknown source channels (drive nothing): {', '.join(rep['unknown_sources'])}"
     print(f"  {name}: {len(rep['channels_keyed'])} channels, {rep['frames_keyed']} frames, {rep['keys']} keys{tail}",
           file=sys.stderr)
+
+
+def _skip(skipped: list, name: str, exc: Exception) -> None:
+    """A target that cannot be baked: a warning now, an entry in the report's ``skipped``."""
+    print(f"warning: skipped {name}: {exc}", file=sys.stderr)
+    skipped.append({"target": name, "reason": str(exc)})
+
+
+def _nothing_left(pairs: list, skipped: list) -> None:
+    """Exit 2 only when every target was skipped."""
+    from mimic.addon.errors import InputError
+    if len(skipped) >= len(pairs):
+        raise InputError("nothing could be baked: " + "; ".join(f"{s['target']}: {s['reason']}" for s in skipped))
 
 
 def _add_audio(api, args, tracks, scene) -> dict | None:
@@ -401,10 +471,21 @@ def cmd_retarget(mimic, args) -> int:
         raise InputError("--secondary needs --method exprgen (secondaries are driven through C-MLP from the "
                          "primary character's ExprGen values)")
     state = {"cache_dir": args.cache, "landmarks": _landmark_files(args.landmarks), "progress": StderrProgress()}
-    built = {}
+    built, skipped = {}, []
     for _, name in pairs:                         # fail before minutes of tracking
-        built[name] = api.prepare(name, args.mapping, args.head_bone, args.head_object, method=args.method,
-                                  method_options=settings, **state)[2]
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", UserWarning)
+            try:
+                built[name] = api.prepare(name, args.mapping, args.head_bone, args.head_object, method=args.method,
+                                          method_options=settings, **state)[2]
+            except InputError as exc:             # one unusable target does not block the others
+                if len(pairs) == 1:
+                    raise
+                _skip(skipped, name, exc)
+        for w in caught:                          # e.g. a preset row with an unknown source channel
+            print(f"warning: {w.message}", file=sys.stderr)
+    _nothing_left(pairs, skipped)
+    pairs = [(face, name) for face, name in pairs if name in built]
     secondaries = []
     for name in args.secondary:
         if len(built) != 1:
@@ -420,30 +501,45 @@ def cmd_retarget(mimic, args) -> int:
         tracks = api.load_tracks(args.tracks, fps=args.fps)
         if not tracks.tracks:
             raise NoFaceError(f"no face in {args.tracks}")
-    reports = []
+    from mimic.operators.takes import default_name
+    take = args.take or (None if args.replace_take else default_name(Path(tracks.source).stem or "mimic"))
+    reports = []                                  # every target of this run is one take
     for face, name in pairs:
         print(f"retargeting track {'main' if face is None else face} -> {name}", file=sys.stderr)
-        rep = api.retarget(tracks, name, method=args.method, face=face, built=built[name],
-                           method_options=settings, filter=args.filter, frame_offset=args.frame_offset,
-                           reduce=args.reduce, filter_strength=args.filter_strength,
-                           timecode_start=args.timecode_start)
+        try:
+            rep = api.retarget(tracks, name, method=args.method, face=face, built=built[name],
+                               method_options=settings, filter=args.filter, frame_offset=args.frame_offset,
+                               reduce=args.reduce, filter_strength=args.filter_strength,
+                               timecode_start=args.timecode_start, take=take, replace=args.replace_take)
+        except InputError as exc:                 # e.g. a --face track id the clip lacks: bake the rest
+            if len(pairs) + len(skipped) == 1:
+                raise
+            _skip(skipped, name, exc)
+            continue
         _summary(name, rep)
         reports.append(rep)
+    if not reports:
+        _nothing_left([], skipped)
     for name, method in secondaries:
         print(f"retargeting {pairs[0][1]} -> {name} (C-MLP)", file=sys.stderr)
         rep = api.retarget(tracks, name, method="cmlp", face=pairs[0][0], built=method, filter=args.filter,
                            frame_offset=args.frame_offset, reduce=args.reduce, filter_strength=args.filter_strength,
-                           timecode_start=args.timecode_start)
+                           timecode_start=args.timecode_start, take=take, replace=args.replace_take)
         _summary(name, rep)
         reports.append(rep)
     audio = _add_audio(api, args, tracks, bpy.context.scene)
-    bpy.ops.wm.save_as_mainfile(filepath=str(out.resolve()), copy=True)
+    with _writing(out):
+        try:
+            bpy.ops.wm.save_as_mainfile(filepath=str(out.resolve()), copy=True)
+        except RuntimeError as exc:            # "Error: Cannot open file ... for writing: ..."
+            raise OSError(str(exc).strip().splitlines()[-1].removeprefix("Error: ")) from None
     print(f"wrote {out}", file=sys.stderr)
     if args.report:
         doc = {"schema": "mimic.retarget-report", "version": 1, "source": tracks.source, "source_fps": tracks.fps,
                "scene_fps": bpy.context.scene.render.fps / bpy.context.scene.render.fps_base,
-               "frame_count": tracks.frame_count, "targets": reports, "audio": audio}
-        Path(args.report).write_text(json.dumps(doc, indent=1))
+               "frame_count": tracks.frame_count, "targets": reports, "skipped": skipped, "audio": audio}
+        with _writing(Path(args.report)):
+            Path(args.report).write_text(json.dumps(doc, indent=1))
         print(f"wrote {args.report}", file=sys.stderr)
     return 0
 
@@ -561,7 +657,8 @@ def cmd_character(mimic, args) -> int:
         for w in log.caught:
             if issubclass(w.category, UserWarning):
                 print(f"warning: {w.message}", file=sys.stderr)
-        lib.save_landmarks(out, found.vertices, len(obj.data.vertices))
+        with _writing(out):
+            lib.save_landmarks(out, found.vertices, len(obj.data.vertices))
         print(f"face presence {found.presence:.2f} on the front render")
         for name in lib.LANDMARK_NAMES:
             v = found.vertices.get(name)
@@ -661,11 +758,20 @@ def main(argv: list[str] | None = None) -> int:
     from mimic.addon.errors import MimicError
 
     try:
+        if args.command in ("bench", "bench-accuracy", "bench-exprgen"):    # before minutes of measuring
+            _check_writable(Path(args.write))
+        elif args.command == "build":
+            _check_writable_dir(Path(args.out))
         return {"track": cmd_track, "retarget": cmd_retarget, "bench": cmd_bench, "bench-accuracy": cmd_bench_accuracy,
                 "bench-exprgen": cmd_bench_exprgen, "character": cmd_character,
                 "build": cmd_build}[args.command](mimic, args)
     except MimicError as exc:
         print(f"error: {exc}", file=sys.stderr)
+        return 2
+    except OSError as exc:             # a file the user named could not be read or written: not a bug
+        if exc.filename is None:
+            raise
+        print(f"error: cannot access {exc.filename}: {exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("error: interrupted", file=sys.stderr)

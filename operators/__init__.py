@@ -21,9 +21,10 @@ def register():
 
 
 def unregister():
-    from . import character_ops, properties, track_ops
+    from . import character_ops, properties, state, track_ops
     track_ops.cancel_running()
     character_ops.release()
+    state.forget_all()          # the module stays loaded: free the cached tracks (~100 MB for 10 minutes)
     properties.detach()
     if _unregister_classes is not None:
         _unregister_classes()

@@ -10,6 +10,7 @@ Errors are ``mimic.addon.errors.MimicError`` subclasses with messages written fo
 from __future__ import annotations
 
 import os
+import warnings
 from pathlib import Path
 from typing import Callable, Iterable
 
@@ -22,7 +23,7 @@ from ..addon.retarget.filters import parse_strength
 from ..addon.retarget.core import RetargetOptions, method_class, methods, retarget as core_retarget
 from ..addon.io.tracks import Tracks
 
-__all__ = ["track", "load_tracks", "prepare", "build_method", "pose_library", "library_samples", "retarget", "retarget_many", "methods", "method_class", "add_audio"]
+__all__ = ["track", "load_tracks", "prepare", "build_method", "pose_library", "library_samples", "retarget", "retarget_many", "methods", "method_class", "add_audio", "takes", "use_take"]
 
 
 def track(path: str | os.PathLike, *, estimator: str | None = None, fps: float | None = None,
@@ -129,7 +130,8 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
              expressiveness: dict | None = None, clip_name: str | None = None, scene=None,
              cancel: Callable[[], bool] | None = None, method_options: dict | None = None,
              built=None, filter_strength: float | str | None = None, filter_params: dict | None = None,
-             timecode_start: str | None = None, audio: bool = False, **state) -> dict:
+             timecode_start: str | None = None, audio: bool = False, take: str | None = None,
+             replace: bool = False, **state) -> dict:
     """Bake one track onto one target object (a mesh with shape keys or an armature).
 
     ``method``: a name from ``methods()``; ``method_options``: that method's options by name
@@ -143,8 +145,11 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
     (added to ``frame_offset``). ``head_bone`` / ``head_object``: what
     head rotation drives (default: a bone named like "Head" on an armature target; nothing on a
     mesh). ``built``: a method already built by ``prepare`` (not rebuilt). Keys go into a new
-    Action named after the clip, at the scene's frame rate starting at the scene's start frame plus
-    ``frame_offset``. ``audio``: also put the source video's sound into the scene's sequencer as a
+    Action, at the scene's frame rate starting at the scene's start frame plus ``frame_offset``; the
+    bake is take ``take`` (default: the clip and the date and time) in the NLA of each animated
+    datablock (one track per take, the newest solo and active: ``operators/takes.py``); ``replace``
+    overwrites the take of that name (no name: the current take) instead of adding one (report
+    ``take``: the name used). ``audio``: also put the source video's sound into the scene's sequencer as a
     strip starting where the clip's first frame is keyed (``add_audio``; the report's ``audio`` is the
     strip, or ``{"error": ...}`` when the source has no audio stream). Returns the report (channels
     keyed, frames keyed, unmatched channels, frames with no face).
@@ -169,11 +174,12 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
                               start_frame=scene.frame_start, method_options=opts)
     curves = core_retarget(tracks, built, track_id=face, options=options, scene_fps=scene_fps(scene))
     clip = clip_name or Path(tracks.source).stem or "mimic"
-    record = bake(curves, clip, reduce=reduce, cancel=cancel)
+    record = bake(curves, clip, reduce=reduce, cancel=cancel, take=take, replace=replace)
     report = dict(curves.report)
     report["actions"] = [a.name for a in record.actions]
     report["keys"] = record.keys
     report["cancelled"] = record.cancelled
+    report["take"] = None if record.cancelled else next(iter(record.takes.names.values()), None)
     if audio and not record.cancelled:
         try:
             report["audio"] = add_audio(tracks.source, scene=scene, frame_start=scene.frame_start + frame_offset)
@@ -192,6 +198,25 @@ def add_audio(video: str | os.PathLike, scene=None, frame_start: float | None = 
     return _add(video, scene, frame_start)
 
 
+def _animated(target) -> list:
+    obj = _object(target)
+    key = getattr(obj.data, "shape_keys", None) if obj.type == "MESH" else None
+    return [d for d in (obj, key) if d is not None]
+
+
+def takes(target) -> list[str]:
+    """The take names baked onto ``target`` (its object and shape keys), oldest first."""
+    from . import takes as takes_mod
+    return list(dict.fromkeys(n for d in _animated(target) for n in takes_mod.names(d)))
+
+
+def use_take(target, name: str) -> None:
+    """Make take ``name`` the active one on ``target`` (its NLA track solo, its action active)."""
+    from . import takes as takes_mod
+    if not [d for d in _animated(target) if takes_mod.use(d, name)]:
+        raise InputError(f"'{_object(target).name}' has no take '{name}' (takes: {', '.join(takes(target)) or 'none'})")
+
+
 def timecode_offset(tracks: Tracks, timecode_start: str, fps: float) -> float:
     """Scene frames to add so each key lands where its timecode says, the scene's start frame being
     ``timecode_start`` (``HH:MM:SS:FF`` at ``fps``, or drop-frame ``HH:MM:SS;FF``)."""
@@ -204,10 +229,31 @@ def timecode_offset(tracks: Tracks, timecode_start: str, fps: float) -> float:
 
 
 def retarget_many(tracks: Tracks, pairs: Iterable[tuple[int | None, object]], **options) -> list[dict]:
-    """Several (track id, target) pairs from one clip: e.g. several faces onto several characters."""
-    reports = []
-    for face, target in pairs:
-        reports.append(retarget(tracks, target, face=face, **options))
-    if not reports:
+    """Several (track id, target) pairs from one clip: e.g. several faces onto several characters,
+    all one take. A target that cannot be baked (``InputError``: nothing to map, no such object or
+    track) is skipped with a warning: its entry is ``{"target", "track", "skipped": reason}``;
+    ``InputError`` only when nothing at all could be baked."""
+    pairs = list(pairs)
+    names = [getattr(t, "name", t) for _, t in pairs]
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if twice:          # the second bake would silently replace the first
+        raise InputError(f"{', '.join(map(str, twice))} given twice: one track per object")
+    if not pairs:
         raise InputError("no targets given")
+    if options.get("take") is None and not options.get("replace"):     # one take name for the whole bake
+        from .takes import default_name
+        options["take"] = default_name(options.get("clip_name") or Path(tracks.source).stem or "mimic")
+    reports, skipped = [], []
+    for face, target in pairs:
+        try:
+            reports.append(retarget(tracks, target, face=face, **options))
+        except InputError as exc:       # one unusable target does not block the others
+            if len(pairs) == 1:
+                raise
+            name = str(getattr(target, "name", target))
+            skipped.append(f"{name}: {exc}")
+            warnings.warn(f"skipped {name}: {exc}", stacklevel=2)
+            reports.append({"target": name, "track": face, "skipped": str(exc)})
+    if len(skipped) == len(pairs):
+        raise InputError("nothing could be baked: " + "; ".join(skipped))
     return reports

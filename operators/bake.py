@@ -2,7 +2,8 @@
 
 Bulk writes only (``keyframe_points.add`` + ``foreach_set``). Each datablock that gets keys (an
 object for bone channels and custom properties, a mesh's shape-key datablock for shape keys)
-gets a new Action named after the clip; an action it had before is kept (fake user) and left
+gets a new Action, and each bake is a named take in the NLA (``takes.py``: one track per take and
+datablock, the newest solo and active); an action it had before is kept (fake user) and left
 untouched. Baking is a generator of progress steps so the modal operator can show progress and
 cancel between steps; ``BakeRecord.revert`` removes everything a bake created and restores the
 previous assignments (used on cancel and on errors, so a failed bake leaves the scene as it was).
@@ -18,6 +19,7 @@ import numpy as np
 from ..addon.retarget.character import BONE, OBJECT, SHAPE_KEY, Control
 from ..addon.retarget.keyreduce import reduce_keys
 from ..addon.retarget.core import TargetCurves
+from . import takes as takes_mod
 
 _CHANNEL = re.compile(r"^(\w+)\[(\d+)\]$")
 LINEAR = 1  # enum value of 'LINEAR' in FCurve keyframe interpolation
@@ -43,16 +45,40 @@ def fcurve_address(control: Control) -> tuple[bpy.types.ID, str, int, str]:
 class BakeRecord:
     """What a bake changed: created actions and the action / slot each datablock had before."""
     actions: list = field(default_factory=list)
-    previous: list = field(default_factory=list)    # (datablock, previous action or None, previous slot handle)
+    previous: list = field(default_factory=list)    # (datablock, previous action or None, previous slot handle, its fake user)
     keys: int = 0
     cancelled: bool = False
+    take: str | None = None         # the take's name (None: default name, or with ``replace`` the current take)
+    replace: bool = False           # overwrite the take of that name instead of adding one
+    pending: list = field(default_factory=list)     # (datablock, action, slot, label) to place as takes
+    takes: takes_mod.TakeLog = field(default_factory=takes_mod.TakeLog)
+
+    def commit(self, clip: str) -> None:
+        """After every key is written: each new action becomes a take in its datablock's NLA (named
+        ``take``, default the clip and the date and time), and the actions are named after the take.
+        An error here reverts the whole bake."""
+        fallback = self.take or takes_mod.default_name(clip)
+        try:
+            for owner, action, slot, label in self.pending:
+                name = self.takes.place(owner, action, slot, self.take, self.replace, fallback)
+                action.name = takes_mod.action_name(clip, label, name)
+            self.takes.finish()
+            for owner, action, slot, label in self.pending:     # a replaced take's action is gone now
+                action.name = takes_mod.action_name(clip, label, self.takes.names[(owner.id_type, owner.name)])
+        except BaseException:
+            self.revert()
+            raise
+        self.pending.clear()
 
     def revert(self) -> None:
-        for owner, action, slot_handle in reversed(self.previous):
+        self.takes.revert()
+        for owner, action, slot_handle, fake_user in reversed(self.previous):
             ad = owner.animation_data
             if ad is None:
                 continue
             ad.action = action
+            if action is not None:
+                action.use_fake_user = fake_user
             if action is not None and slot_handle is not None and hasattr(ad, "action_slot"):
                 for slot in action.slots:
                     if slot.handle == slot_handle:
@@ -64,18 +90,20 @@ class BakeRecord:
                 bpy.data.actions.remove(action)
         self.actions.clear()
         self.previous.clear()
+        self.pending.clear()
 
 
 class _ActionTarget:
     """One new action bound to one datablock; F-Curves created through slots (4.4+) or legacy API."""
 
-    def __init__(self, owner: bpy.types.ID, name: str, record: BakeRecord):
+    def __init__(self, owner: bpy.types.ID, name: str, record: BakeRecord, label: str = ""):
         ad = owner.animation_data or owner.animation_data_create()
         prev_action = ad.action
         prev_slot = ad.action_slot.handle if getattr(ad, "action_slot", None) is not None else None
-        record.previous.append((owner, prev_action, prev_slot))
-        if prev_action is not None:
-            prev_action.use_fake_user = True     # keep the earlier animation, untouched
+        record.previous.append((owner, prev_action, prev_slot,
+                                prev_action.use_fake_user if prev_action is not None else False))
+        if prev_action is not None and takes_mod.TAKE_PROP not in prev_action:
+            prev_action.use_fake_user = True     # keep the earlier animation, untouched (takes: held by the NLA)
         self.action = bpy.data.actions.new(name)
         record.actions.append(self.action)
         self.channelbag = None
@@ -86,7 +114,9 @@ class _ActionTarget:
             ad.action = self.action
             ad.action_slot = slot
         else:
+            slot = None
             ad.action = self.action
+        record.pending.append((owner, self.action, slot, label or name))
         self.groups: dict[str, object] = {}
 
     def fcurve(self, path: str, index: int, group: str):
@@ -126,8 +156,10 @@ def bake_steps(curves: TargetCurves, clip: str, record: BakeRecord, reduce: floa
             continue
         target = targets.get(id(owner))
         if target is None:
-            suffix = "shapes" if control.kind == SHAPE_KEY else "rig"
-            target = targets[id(owner)] = _ActionTarget(owner, f"{clip}_{control.object}_{suffix}", record)
+            # named after what it animates: shape keys, an armature's rig, or an object's own channels
+            suffix = "shapes" if control.kind == SHAPE_KEY else "rig" if owner.type == "ARMATURE" else "object"
+            label = f"{control.object}_{suffix}"
+            target = targets[id(owner)] = _ActionTarget(owner, f"{clip}_{label}", record, label)
         col = curves.values[:, j]
         ok = np.isfinite(col)
         frames, vals = curves.frames[ok].astype(np.float64), col[ok].astype(np.float64)
@@ -139,15 +171,19 @@ def bake_steps(curves: TargetCurves, clip: str, record: BakeRecord, reduce: floa
 
 
 def bake(curves: TargetCurves, clip: str, reduce: float | None = None, record: BakeRecord | None = None,
-         cancel=None) -> BakeRecord:
-    """Bake at once (CLI / API). ``cancel()`` returning True between F-Curves reverts and stops."""
-    record = record if record is not None else BakeRecord()
+         cancel=None, take: str | None = None, replace: bool = False) -> BakeRecord:
+    """Bake at once (CLI / API). ``cancel()`` returning True between F-Curves reverts and stops.
+    The keys become take ``take`` (default: the clip and the date and time) in the NLA; ``replace``
+    overwrites the take of that name (no name: the current take) instead of adding one."""
+    record = record if record is not None else BakeRecord(take=take, replace=replace)
     try:
         for _ in bake_steps(curves, clip, record, reduce):
             if cancel is not None and cancel():
                 record.revert()
                 record.cancelled = True
                 break
+        else:
+            record.commit(clip)
     except Exception:
         record.revert()
         raise

@@ -19,7 +19,7 @@ from ..addon.retarget import cliprange
 from ..addon.errors import InputError
 from ..addon.progress import Progress
 from ..addon.retarget.core import TargetCurves, method_class, retarget as core_retarget
-from . import api, audio, convert, state
+from . import api, audio, convert, state, takes
 from .bake import BakeRecord, bake_steps
 from .common import refuse, report_error, report_status, tracks_ready
 from .progress_ui import ProgressDisplay
@@ -53,9 +53,13 @@ def _targets(scene, index: int) -> list:
 class BakeJob:
     """Retargeted curves for one or more targets, keyed a few F-Curves per ``step()``."""
 
-    def __init__(self, plans: list[BakePlan], clip: str, reduce: float | None = None):
+    def __init__(self, plans: list[BakePlan], clip: str, reduce: float | None = None, take: str | None = None,
+                 replace: bool = False, skipped: list | None = None):
         self.plans, self.clip, self.reduce = plans, clip, reduce
-        self.record = BakeRecord()
+        self.skipped = list(skipped or [])      # (target, reason): targets that could not be baked
+        if take is None and not replace:        # one take name for every target of this bake
+            take = takes.default_name(clip)
+        self.record = BakeRecord(take=take, replace=replace)
         self.audio_source, self.audio_start = None, 0.0     # set by from_scene when audio is wanted
         self.audio_line = ""
         self.total = sum(len(p.curves.controls) for p in plans)
@@ -81,35 +85,51 @@ class BakeJob:
         else:                                   # the range's first frame at the scene start + Frame Offset
             offset = cliprange.retarget_offset(tracks.times, start, fps, s.frame_offset)
             shift = float(s.frame_offset)
-        plans = []
+        plans, skipped, errors = [], [], []
         built = {}
         for item in sorted(items, key=lambda i: i.method == "cmlp"):   # primaries before their secondaries
-            options = convert.retarget_options(s, scene.frame_start, frame_offset=offset, item=item)
-            character = describe(item.object, head_bone=item.head_bone or None)
-            mapping = convert.mapping_from_rows(item, character) if item.method == "arkit" else None
-            primary = None
-            if item.method == "cmlp":
-                if item.primary is None:
-                    raise InputError(f"target '{item.object.name}' uses C-MLP: choose its primary character")
-                primary = built.get(item.primary.name)
-                if primary is None:
-                    raise InputError(f"C-MLP target '{item.object.name}': its primary '{item.primary.name}' "
-                                     f"must be a target driven by ExprGen")
-            method = api.build_method(item.object, character, item.method,
-                                      options.settings(method_class(item.method)), mapping=mapping,
-                                      primary=primary)
-            built[item.object.name] = method
-            curves = core_retarget(tracks, method, track_id=None if item.track_id < 0 else item.track_id,
-                                   options=options, scene_fps=fps)
-            if s.use_range:
-                first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start, shift)
-                curves = cliprange.trim_curves(curves, first, last, (start, end))
-            missing = convert.missing_targets(mapping, character) if mapping is not None else []
-            plans.append(BakePlan(item.object.name, curves, missing))
-        job = cls(plans, Path(tracks.source).stem or "mimic", convert.reduce_tolerance(s))
+            try:
+                plans.append(cls._plan(scene, tracks, item, offset, shift, start, end, fps, built))
+            except InputError as exc:           # one unusable target does not block the others
+                skipped.append((item.object.name, str(exc)))
+                errors.append(exc)
+        if not plans:
+            if len(errors) == 1:
+                raise errors[0]
+            raise InputError("nothing could be baked: " + "; ".join(f"{n}: {r}" for n, r in skipped))
+        job = cls(plans, Path(tracks.source).stem or "mimic", convert.reduce_tolerance(s),
+                  take=getattr(s, "take_name", "").strip() or None, replace=getattr(s, "replace_take", False),
+                  skipped=skipped)
         if getattr(s, "add_audio", False) and audio.wants_audio(tracks):
             job.audio_source, job.audio_start = tracks.source, scene.frame_start + offset
         return job
+
+    @staticmethod
+    def _plan(scene, tracks, item, offset, shift, start, end, fps, built) -> BakePlan:
+        """One target retargeted (``built``: the methods built so far, by object name, for C-MLP)."""
+        s = scene.mimic
+        options = convert.retarget_options(s, scene.frame_start, frame_offset=offset, item=item)
+        character = convert.describe_target(item)
+        mapping = convert.mapping_from_rows(item, character) if item.method == "arkit" else None
+        primary = None
+        if item.method == "cmlp":
+            if item.primary is None:
+                raise InputError(f"target '{item.object.name}' uses C-MLP: choose its primary character")
+            primary = built.get(item.primary.name)
+            if primary is None:
+                raise InputError(f"C-MLP target '{item.object.name}': its primary '{item.primary.name}' "
+                                 f"must be a target driven by ExprGen")
+        method = api.build_method(item.object, character, item.method,
+                                  options.settings(method_class(item.method)), mapping=mapping,
+                                  primary=primary)
+        built[item.object.name] = method
+        curves = core_retarget(tracks, method, track_id=None if item.track_id < 0 else item.track_id,
+                               options=options, scene_fps=fps)
+        if s.use_range:
+            first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start, shift)
+            curves = cliprange.trim_curves(curves, first, last, (start, end))
+        missing = convert.missing_targets(mapping, character) if mapping is not None else []
+        return BakePlan(item.object.name, curves, missing)
 
     def add_audio(self, scene) -> None:
         """After a finished bake: the clip's sound as a strip where its first frame is keyed."""
@@ -144,17 +164,22 @@ class BakeJob:
                 count += 1
                 if self.done >= self.total:
                     self._steps.close()
-                    self.finished = True
-                    return True
+                    break
                 if (max_curves is not None and count >= max_curves) or time.perf_counter() - t0 >= budget:
                     return False
         except StopIteration:
-            self.finished = True
-            return True
+            pass
         except BaseException:
             self.record.revert()
             self.cancelled = True
             raise
+        try:                        # every key written: the bake becomes a take in the NLA
+            self.record.commit(self.clip)
+        except BaseException:       # (commit reverts what it and the keys did)
+            self.cancelled = True
+            raise
+        self.finished = True
+        return True
 
     def run(self) -> "BakeJob":
         while not self.step(budget=math.inf):
@@ -183,12 +208,18 @@ class BakeJob:
                 text += f", neutral frame {rep['neutral_frame']}"
             if rep.get("mirrored"):
                 text += f", {len(rep['mirrored'])} mirrored names matched by side"
+            if rep.get("unknown_sources"):
+                text += f", unknown source channels {', '.join(rep['unknown_sources'][:6])} (drive nothing)"
             if plan.missing:
                 text += f", missing controls {', '.join(convert.short_name(k) for k in plan.missing[:6])}"
             parts.append(text)
+        for name, reason in self.skipped:
+            parts.append(f"skipped {name}: {reason}")
         keys = f", {self.record.keys} keys" if self.record.keys else ""
         sound = f"; {self.audio_line}" if self.audio_line else ""
-        return f"Baked '{self.clip}' — " + "; ".join(parts) + keys + sound
+        take = next(iter(self.record.takes.names.values()), None)
+        take = f" as take '{take}'" if take else ""
+        return f"Baked '{self.clip}'{take} — " + "; ".join(parts) + keys + sound
 
 
 class MIMIC_OT_bake(Operator):
@@ -214,7 +245,7 @@ class MIMIC_OT_bake(Operator):
             job.add_audio(context.scene)
         except Exception as exc:
             return report_error(self, exc, "Bake failed")
-        return report_status(self, context, job.summary())
+        return report_status(self, context, job.summary(), 'WARNING' if job.skipped else 'INFO')
 
     def invoke(self, context, event):
         try:
@@ -241,7 +272,7 @@ class MIMIC_OT_bake(Operator):
             if finished:
                 self.display.end(context)
                 self.job.add_audio(context.scene)
-                return report_status(self, context, self.job.summary())
+                return report_status(self, context, self.job.summary(), 'WARNING' if self.job.skipped else 'INFO')
             return {'RUNNING_MODAL'}
         return {'PASS_THROUGH'} if event.type in NAVIGATION else {'RUNNING_MODAL'}
 

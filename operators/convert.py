@@ -19,6 +19,13 @@ def short_name(key: str, object_name: str = "") -> str:
     return key.split(":", 1)[1] if ":" in key else key
 
 
+def describe_target(item) -> Character:
+    """The ``Character`` of a sidebar target: its object with its Head Bone and Head Object."""
+    from .scene_data import describe
+    head = getattr(item, "head_object", None)
+    return describe(item.object, head_bone=item.head_bone or None, head_object=head.name if head else None)
+
+
 def _rekey(key: str, character: Character) -> str:
     if character.find(key) is not None:
         return key

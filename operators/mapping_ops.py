@@ -55,7 +55,7 @@ class MIMIC_OT_automap(NeedsTarget, Operator):
     def execute(self, context):
         try:
             item, obj = _target_object(context)
-            mapping = auto_match(describe(obj, head_bone=item.head_bone or None))
+            mapping = auto_match(convert.describe_target(item))
         except MimicError as exc:
             return report_error(self, exc)
         convert.rows_from_mapping(item, mapping)
@@ -88,7 +88,7 @@ class MIMIC_OT_mapping_preset_save(Operator, ExportHelper):
     def execute(self, context):
         try:
             item, obj = _target_object(context)
-            character = describe(obj, head_bone=item.head_bone or None)
+            character = convert.describe_target(item)
             mapping = convert.mapping_from_rows(item, character)
             if mapping is None:
                 raise InputError(f"'{obj.name}' has no mapping rows to save")
@@ -112,7 +112,7 @@ class MIMIC_OT_mapping_preset_load(NeedsTarget, Operator, ImportHelper):
         try:
             item, obj = _target_object(context)
             path = chosen_file(self)
-            mapping = Mapping.load_preset(path, describe(obj, head_bone=item.head_bone or None))
+            mapping = Mapping.load_preset(path, convert.describe_target(item))
         except MimicError as exc:
             return report_error(self, exc)
         convert.rows_from_mapping(item, mapping)

@@ -59,7 +59,8 @@ def _target_search(self, context, edit_text):
     if item is None or item.object is None:
         return []
     try:
-        controls = describe(item.object, head_bone=item.head_bone or None).controls
+        from .convert import describe_target
+        controls = describe_target(item).controls
     except Exception:
         return []
     text = edit_text.lower()
@@ -139,6 +140,10 @@ class MIMIC_PG_target(PropertyGroup):
                           description="Tracked face to follow (-1: the main face, the longest track)")
     head_bone: StringProperty(name="Head Bone", description="Armature bone driven by head rotation "
                               "(empty: found by name)")
+    head_object: PointerProperty(name="Head Object", type=bpy.types.Object,
+                                 description="Object whose own rotation head rotation drives, e.g. a mesh-only "
+                                             "head itself or its parent empty (empty: none; re-run Auto-match "
+                                             "after setting it when the target has rows)")
     method: EnumProperty(name="Method", items=METHOD_ITEMS, description="How this target's controls are driven")
     options: PointerProperty(type=MIMIC_PG_method_options)
     primary: PointerProperty(name="Primary", type=bpy.types.Object, poll=_secondary_poll,
@@ -180,6 +185,9 @@ class MIMIC_PG_settings(PropertyGroup):
     estimator: EnumProperty(name="Estimator", items=ESTIMATOR_ITEMS,
                             default=_DEFAULT_ESTIMATOR,
                             description="How facial expression coefficients are estimated")
+    tracks_cache_dir: StringProperty(name="Tracks Cache", subtype="DIR_PATH", default="",
+                                     description="Folder the Track button saves each clip's TRACKS.json in "
+                                                 "(empty: Blender's user cache folder; never the .blend's folder)")
     tracked: PointerProperty(type=MIMIC_PG_tracked)
     use_timecode_start: BoolProperty(name="Align Timecode", default=False,
                                      description="Place a Live Link CSV's keys where their timecodes fall, the "
@@ -208,6 +216,12 @@ class MIMIC_PG_settings(PropertyGroup):
     add_audio: BoolProperty(name="Add Audio", default=True,
                             description="After baking a video, put its sound into the scene as a sound strip "
                                         "starting where the keys start, for lip-sync playback")
+    take_name: StringProperty(name="Take", default="",
+                              description="Name of the take the bake makes (an NLA track per animated datablock; "
+                                          "empty: the clip and the date and time)")
+    replace_take: BoolProperty(name="Replace Take", default=False,
+                               description="Overwrite the take of that name (empty name: the current take) instead "
+                                           "of adding a new one")
     use_reduce: BoolProperty(name="Reduce Keys", default=False,
                              description="Keep only the keys needed to stay within the tolerance")
     reduce_tolerance: FloatProperty(name="Tolerance", default=0.005, min=0.0, soft_max=0.1, precision=4,

@@ -1,4 +1,7 @@
-"""Tracked results kept in memory for the session, keyed by the tracked file's path.
+"""Tracked results kept in memory for the session, keyed by the tracked file's path and the estimator.
+
+The Track operator saves them in Blender's user cache folder (``default_tracks_dir()``) or the folder
+the user picks (Source › Tracks Cache), never next to the .blend. ``forget_all()`` runs on unregister.
 
 Tracks are large (478 landmarks per frame), so the scene stores only a summary
 (``scene.mimic.tracked``) and the path of the TRACKS.json (or Live Link CSV) they were saved to;
@@ -18,7 +21,7 @@ from ..addon.io import tracks as tracks_mod
 from ..addon.errors import InputError
 from ..addon.io.tracks import Track, Tracks
 
-_CACHE: dict[str, Tracks] = {}
+_CACHE: dict[tuple[str, str], Tracks] = {}     # (source path key, estimator) -> tracks
 
 
 def key_for(path) -> str:
@@ -28,19 +31,36 @@ def key_for(path) -> str:
     return os.path.normpath(bpy.path.abspath(str(path)))
 
 
-def tracks_file_for(source: str) -> Path:
-    """Where the TRACKS.json of ``source`` goes: next to the .blend, or the temp dir if it is unsaved."""
+def default_tracks_dir() -> Path:
+    """Blender's user cache folder for Mimic's tracks (``character_analysis.default_cache_dir()``/tracks),
+    the temp folder if Blender offers none. Never the .blend's folder: it may be read-only or shared."""
+    try:
+        from .character_analysis import default_cache_dir
+        return default_cache_dir() / "tracks"
+    except Exception:                       # no user resource folder (odd set-ups): the temp folder
+        return Path(tempfile.gettempdir()) / "mimic" / "tracks"
+
+
+def tracks_file_for(source: str, estimator: str = "", folder: str | os.PathLike | None = None) -> Path:
+    """Where the TRACKS.json of ``source`` tracked with ``estimator`` goes: ``folder`` (the sidebar's
+    Tracks Cache folder) or ``default_tracks_dir()``. The name holds the source path's and the
+    estimator's digest, so clips of one name and takes of one clip by two estimators never collide."""
     stem = Path(source).stem or "clip"
-    if bpy.data.filepath:
-        return Path(bpy.path.abspath("//")) / f"{stem}.tracks.json"
-    digest = hashlib.sha1(key_for(source).encode("utf-8", "surrogatepass")).hexdigest()[:8]
-    return Path(tempfile.gettempdir()) / "mimic" / f"{stem}-{digest}.tracks.json"
+    text = f"{key_for(source)}\0{estimator or ''}"
+    digest = hashlib.sha1(text.encode("utf-8", "surrogatepass")).hexdigest()[:8]
+    root = Path(bpy.path.abspath(str(folder))) if folder else default_tracks_dir()
+    return root / f"{stem}-{estimator or 'default'}-{digest}.tracks.json"
+
+
+def cache_key(source_key: str, estimator: str | None) -> tuple[str, str]:
+    """The in-memory cache's key: the source and the estimator that tracked it."""
+    return (source_key, estimator or "")
 
 
 def remember(scene, tracks: Tracks, saved_path: str | os.PathLike | None = None, key: str | None = None) -> str:
     """Cache ``tracks`` and make them the scene's current tracks (summary in ``scene.mimic.tracked``)."""
     key = key or key_for(tracks.source)
-    _CACHE[key] = tracks
+    _CACHE[cache_key(key, tracks.estimator)] = tracks
     s = scene.mimic
     t = s.tracked
     t.source = key
@@ -66,8 +86,8 @@ def forget_all() -> None:
     _CACHE.clear()
 
 
-def cached(key: str) -> Tracks | None:
-    return _CACHE.get(key)
+def cached(key: str, estimator: str | None = "") -> Tracks | None:
+    return _CACHE.get(cache_key(key, estimator))
 
 
 def has_tracks(scene) -> bool:
@@ -75,7 +95,7 @@ def has_tracks(scene) -> bool:
     t = scene.mimic.tracked
     if not t.source:
         return False
-    return t.source in _CACHE or (bool(t.path) and os.path.isfile(bpy.path.abspath(t.path)))
+    return cache_key(t.source, t.estimator) in _CACHE or (bool(t.path) and os.path.isfile(bpy.path.abspath(t.path)))
 
 
 def current_tracks(scene) -> Tracks:
@@ -83,7 +103,7 @@ def current_tracks(scene) -> Tracks:
     t = scene.mimic.tracked
     if not t.source:
         raise InputError("nothing tracked yet: track a video or import a Live Link CSV first")
-    found = _CACHE.get(t.source)
+    found = _CACHE.get(cache_key(t.source, t.estimator))
     if found is not None:
         return found
     path = bpy.path.abspath(t.path) if t.path else ""
@@ -95,7 +115,7 @@ def current_tracks(scene) -> Tracks:
         found = livelink.read_tracks(path)
     else:
         found = tracks_mod.load(path)
-    _CACHE[t.source] = found
+    _CACHE[cache_key(t.source, t.estimator)] = found
     return found
 
 

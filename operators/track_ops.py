@@ -4,7 +4,8 @@ Tracking is pure numpy / onnxruntime / OpenCV and never touches bpy, so ``TrackJ
 a Python thread; the modal operator polls the job on a window-manager timer, shows progress
 (frames, frames/s, ETA) and on Esc sets the job's cancel flag, which the progress callback
 returns to the core (it then raises ``Cancelled`` between frames). Only a finished run changes
-the scene: the result goes to ``state``'s cache and to a TRACKS.json next to the .blend.
+the scene: the result goes to ``state``'s cache and to a TRACKS.json in the tracks cache folder
+(Blender's user cache folder, or the sidebar's Tracks Cache; named by clip and estimator).
 ``execute`` (scripts) runs the same job synchronously.
 """
 from __future__ import annotations
@@ -104,7 +105,7 @@ def make_job(scene) -> TrackJob:
     if not os.path.exists(path):
         raise InputError(f"Input not found: '{path}' does not exist")
     return TrackJob(path, estimator=s.estimator or None, fps=float(s.sequence_fps) if is_image_source(path) else None,
-                    save_to=state.tracks_file_for(path))
+                    save_to=state.tracks_file_for(path, s.estimator, getattr(s, "tracks_cache_dir", "")))
 
 
 def finish(op: Operator, context, job: TrackJob) -> set:

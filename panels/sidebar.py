@@ -61,6 +61,7 @@ class MIMIC_PT_source(_MimicPanel, Panel):
         row.active = is_image_source(s.source_path)
         row.prop(s, "sequence_fps")
         layout.prop(s, "estimator")
+        layout.prop(s, "tracks_cache_dir")
         layout.operator("mimic.track", icon="TRACKING")
         row = layout.row(align=True)
         row.operator("mimic.import_livelink_csv", text="Import CSV", icon="IMPORT")
@@ -112,6 +113,7 @@ class MIMIC_PT_targets(_MimicPanel, Panel):
         layout.prop(item, "track_id", text="Face")
         if item.object is not None and item.object.type == "ARMATURE":
             layout.prop_search(item, "head_bone", item.object.data, "bones", text="Head Bone")
+        layout.prop(item, "head_object")
         layout.prop(item, "method")
         if item.method == "cmlp":
             layout.prop(item, "primary")
@@ -341,6 +343,8 @@ class MIMIC_PT_bake(_MimicPanel, Panel):
         row = col.row()
         row.active = s.tracked.kind == "video"
         row.prop(s, "add_audio")
+        col.prop(s, "take_name")
+        col.prop(s, "replace_take")
         layout.operator("mimic.bake", icon="KEYINGSET")
         if s.status:
             box = layout.box()

@@ -219,12 +219,16 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
     opts.update(OPTS_OVERRIDE)
     tracks = {}
     human = {}
+    track_s = {}
     for clip in clips:
         t0 = time.perf_counter()
         tracks[clip] = api.track(media / clip)
+        track_s[clip] = time.perf_counter() - t0
         human[clip] = human_signals(tracks[clip])
         log(f"{clip}: tracked in {time.perf_counter() - t0:.1f} s, blinks {human[clip][1]['blinks']}")
-    out = {"clips": {c: {**human[c][1], "jitter": jitter(human[c][0])} for c in clips}, "characters": {}, "cmlp": {}}
+    out = {"clips": {c: {**human[c][1], "jitter": jitter(human[c][0]),
+                         "tracking_ms_per_frame": track_s[c] / max(tracks[c].frame_count, 1) * 1e3} for c in clips},
+           "characters": {}, "cmlp": {}}
     from mimic.addon import runtime
     from mimic.addon.tracking.expression import ExpressionClassifier
     fer = ExpressionClassifier(runtime.model_path("fer_emotion"))
@@ -352,11 +356,16 @@ def report(r: dict) -> str:
             s = cm[c]
             lines.append(f"| {cm['secondary']} ← {cm['primary']} | – | {c} | cmlp | "
                          + " | ".join(_f(s['r'][x]) for x in SIGNALS) + f" | **{_f(s['mean_r'])}** | {_f(s['jitter'], 4)} | – |")
-    lines += ["", "| character | keys | prepare + train (s) | inference ms / frame | features ms / frame (per track) "
-              "| library poses | fit rms (range) |", "|---|---|---|---|---|---|---|"]
+    track_ms = r["clips"][clips[-1]]["tracking_ms_per_frame"]
+    lines += ["", f"Speed, measured in this run beside tracking the clip itself ({clips[-1]}: "
+              f"{track_ms:.1f} ms a frame end to end, every face): inference is the model's prediction per frame "
+              "and character; the features are computed once per track and shared by every character.", "",
+              "| character | keys | prepare + train (s) | inference ms / frame | ÷ tracking | features ms / frame (per track) "
+              "| library poses | fit rms (range) |", "|---|---|---|---|---|---|---|---|"]
     for name, res in r["characters"].items():
         t = res["train"]
         lines.append(f"| {name} | {res['keys']} | {res['prepare_train_s']:.1f} | {res['inference_ms_per_frame']:.4f} | "
+                     f"{res['inference_ms_per_frame'] / track_ms:.5f} | "
                      f"{res['features_ms_per_frame']:.4f} | {t['library_poses']} | {_f(t['regression_rms_units'])} |")
     if r.get("cmlp"):
         lines.append(f"\nC-MLP ({r['cmlp']['secondary']} ← {r['cmlp']['primary']}): trained in "

@@ -73,11 +73,7 @@ KEY_POSES = (
 )
 RAMP, HOLD = 3, 3                                    # frames to reach a pose, frames it is held
 SHOWN = [k * (RAMP + HOLD) + RAMP for k in range(1, len(KEY_POSES))]   # a held frame of each expression
-# Keep Held Expression off: on this synthetic take the estimator reads the ICT head's neutral face as
-# holding eyeSquint 0.2-0.3, eyeLookDown 0.4 and browDown 0.35-0.4 (its median over the take), which the
-# default adds back as a held expression: the characters' eyes then stay 35-80 % shut in every frame
-# (measured: koala's eye keys 0.34-0.83 at the jaw-open and smile frames, 0.01-0.26 with it off)
-OPTIONS = {"held_expression": False}
+OPTIONS: dict = {}          # the method's defaults
 TARGETS = (("koala", "koala.blend", "koala"), ("VALID head", "valid_asian_f1_head.blend", "valid_asian_f1_head"))
 
 

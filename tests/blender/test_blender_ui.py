@@ -485,9 +485,11 @@ def test_track_image_folder_saves_tracks_json(scene, tmp_path, models_dir):
     scene = bpy.context.scene
     scene.mimic.source_path = str(folder)
     scene.mimic.sequence_fps = 24
+    scene.mimic.tracks_cache_dir = str(tmp_path / "cache")   # the user's pick (default: Blender's user cache)
     assert bpy.ops.mimic.track() == {"FINISHED"}
     t = scene.mimic.tracked
-    assert (t.frames, t.faces, t.fps) == (2, 1, 24) and t.path == str(tmp_path / "astronaut.tracks.json")
+    assert (t.frames, t.faces, t.fps) == (2, 1, 24) and Path(t.path).parent == tmp_path / "cache"
+    assert Path(t.path).name.startswith("astronaut-") and not (tmp_path / "astronaut.tracks.json").exists()
     assert Path(t.path).exists() and "Tracked 2 frames" in scene.mimic.status
     state.forget_all()                                      # as after reopening the file: reloaded from disk
     assert state.current_tracks(scene).frame_count == 2

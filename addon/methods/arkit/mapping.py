@@ -29,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ...channels import ARKIT_52
 from ...retarget.character import BONE, PROPERTY, SHAPE_KEY, Character, Control
 from ...errors import InputError, OutputError, read_json
 
@@ -74,6 +75,13 @@ class Mapping:
     def sources(self) -> list[str]:
         """Unique source names of the enabled rows, in row order."""
         return list(dict.fromkeys(r.source for r in self.rows if r.enabled))
+
+    def unknown_sources(self) -> list[str]:
+        """Sources of enabled rows that no tracker produces (a typo in a preset, a renamed channel):
+        such rows feed nothing. Known: the 52 ARKit names and the head / eye pose channels."""
+        from ...retarget.rotation import POSE_SOURCES
+        known = set(ARKIT_52) | set(POSE_SOURCES)
+        return [s for s in self.sources() if s not in known]
 
     def rows_for(self, target: str) -> list[MappingRow]:
         return [r for r in self.rows if r.enabled and r.target == target]

@@ -9,6 +9,8 @@ rotation step instead of its default rows.
 """
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ...channels import ARKIT_52
@@ -19,7 +21,7 @@ from ...retarget.core import Method, Option, Solution, register
 from . import naming
 from .mapping import Mapping
 
-REGIONS = calibration.REGIONS
+REGIONS = calibration.REGION_NAMES
 
 
 def create_mapping(character: Character, mapping: Mapping | None) -> Mapping:
@@ -28,6 +30,10 @@ def create_mapping(character: Character, mapping: Mapping | None) -> Mapping:
         raise InputError(f"no mappable channels on '{character.name}': none of its controls matches a tracked "
                          f"channel (unmatched: {', '.join(m.unmatched_targets[:8]) or 'none'}); "
                          f"--method exprgen drives controls by what they do, whatever their names")
+    unknown = m.unknown_sources()
+    if unknown:        # such rows feed nothing: say so before the bake (and in the report)
+        warnings.warn(f"mapping for '{character.name}': unknown source channel(s) {', '.join(unknown)} "
+                      f"(not ARKit or head/eye pose names); their rows drive nothing", UserWarning, stacklevel=2)
     return m
 
 
@@ -81,7 +87,11 @@ class ArkitMethod(Method):
         calibrate = self.settings_["calibrate"]
         if calibrate not in ("none", None):
             frame = (calibration.auto_neutral_frame(coeffs, present) if calibrate == "auto" else int(calibrate))
-            if not 0 <= frame < len(coeffs) or not present[frame]:
+            if not 0 <= frame < len(coeffs):
+                n = len(coeffs)
+                raise InputError(f"calibration frame {frame} is outside the clip ({n} frame{'s' * (n != 1)}: "
+                                 f"0 to {n - 1})")
+            if not present[frame]:
                 raise InputError(f"calibration frame {frame} has no tracked face")
             coeffs = calibration.subtract_neutral(coeffs, coeffs[frame])
             report["neutral_frame"] = frame
@@ -109,6 +119,7 @@ class ArkitMethod(Method):
             "unmatched_controls": list(self.mapping.unmatched_targets),
             "mapping": [{"source": r.source, "target": r.target} for r in self.mapping.rows if r.enabled],
             "mirrored": list(self.mapping.mirrored),
+            "unknown_sources": self.mapping.unknown_sources(),
         }
         return Solution(controls, values, report, rotation=rotations)
 

@@ -21,9 +21,13 @@ from . import model as M
 
 LOW_CONFIDENCE = 0.5
 REST = "percentile"        # the human track's neutral: "percentile" (features.rest_neutral) or "coefficients"
-# eyelids are left out of the held expression: an eye is not held half shut through a take, and the
-# estimator's steady blink / squint reading on open eyes (obama: eyeBlinkLeft 0.24) would close one
-HELD_EXCLUDED = ("eyelid_opening_left", "eyelid_opening_right")
+# The held expression is what an expression is held with: the brows (raised, lowered, knitted) and the
+# lip corners (a smile, a frown). Eyelids are left out (an eye is not held half shut through a take;
+# the estimator's steady blink / squint reading on open eyes, obama eyeBlinkLeft 0.24, would close
+# one), and so are the mouth's shape and opening (rest at their own extremes, or read as a held
+# pucker on a singer: hamilton mouthPucker 0.21).
+HELD_FEATURES = ("brow_height_left", "brow_height_right", "brow_inner_raise_left", "brow_inner_raise_right",
+                 "brow_inner_distance", "lip_corner_height_left", "lip_corner_height_right")
 REST_EXPRESSION_PERCENTILE = 50.0   # held expression: the estimator's typical reading over the take
 
 
@@ -84,8 +88,8 @@ def landmark_report(library) -> dict:
 
 def held_features(coefficients: np.ndarray, gain: float = 1.0) -> np.ndarray:
     """(N, F) features of held expressions (N, 52 coefficients) on ICT's average face, times ``gain``,
-    on the features whose rest is the track's typical value (the others rest at an extreme: 0)."""
-    typical = np.array([F.REST_PERCENTILE[n] == 50.0 and n not in HELD_EXCLUDED for n in F.FEATURE_NAMES])
+    on the ``HELD_FEATURES`` (0 elsewhere)."""
+    typical = np.array([n in HELD_FEATURES for n in F.FEATURE_NAMES])
     return np.where(typical[None], F.coefficient_features(coefficients) * float(gain), 0.0)
 
 
