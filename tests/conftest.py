@@ -24,6 +24,11 @@ def shared_data() -> Path:
 
 
 @pytest.fixture(scope="session")
+def characters(shared_data) -> Path:
+    return need(shared_data / "characters", "the shared test characters")
+
+
+@pytest.fixture(scope="session")
 def media(shared_data) -> Path:
     return need(shared_data / "media", "the shared test media")
 

@@ -19,3 +19,9 @@ def need(path: Path, what: str) -> Path:
     if os.environ.get("CI") == "true":
         pytest.fail(message + " (required when CI=true)")
     pytest.skip(message)
+
+
+def open_blend(path: Path):
+    """Open a .blend file in the bpy module (the shared characters are read, never written)."""
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(path))

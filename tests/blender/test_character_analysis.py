@@ -11,22 +11,13 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from support import SHARED, need  # noqa: E402
+from support import SHARED, need, open_blend  # noqa: E402
 
 from mimic.addon.errors import InputError  # noqa: E402
 from mimic.addon.methods.exprgen import library as lib  # noqa: E402
 from mimic.addon.retarget.character import Control  # noqa: E402
 from mimic.operators import character_analysis as ca  # noqa: E402
 from mimic.operators.scene_data import describe  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def characters() -> Path:
-    return need(SHARED / "characters", "the shared test characters")
-
-
-def open_blend(path: Path):
-    bpy.ops.wm.open_mainfile(filepath=str(path))
 
 
 def koala(characters):

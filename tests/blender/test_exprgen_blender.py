@@ -11,7 +11,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from support import SHARED, need  # noqa: E402
+from support import SHARED, need, open_blend  # noqa: E402
 
 from mimic.addon.errors import InputError  # noqa: E402
 from mimic.addon.methods.exprgen import features as F  # noqa: E402
@@ -23,17 +23,8 @@ SAMPLES = OPTS["samples"]
 
 
 @pytest.fixture(scope="module")
-def characters() -> Path:
-    return need(SHARED / "characters", "the shared test characters")
-
-
-@pytest.fixture(scope="module")
 def cache(tmp_path_factory) -> Path:
     return tmp_path_factory.mktemp("exprgen-cache")
-
-
-def open_blend(path: Path):
-    bpy.ops.wm.open_mainfile(filepath=str(path))
 
 
 def key_names(obj) -> list[str]:

@@ -12,20 +12,11 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from support import ROOT, SHARED, need  # noqa: E402
+from support import ROOT, SHARED, need, open_blend  # noqa: E402
 
 import mimic  # noqa: E402
 from mimic.addon.retarget import filters  # noqa: E402
 from mimic.addon.channels import INDEX  # noqa: E402
-
-
-@pytest.fixture(scope="module")
-def characters() -> Path:
-    return need(SHARED / "characters", "the shared test characters")
-
-
-def open_blend(path: Path):
-    bpy.ops.wm.open_mainfile(filepath=str(path))
 
 
 def channelbag_fcurves(owner):

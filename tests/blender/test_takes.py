@@ -25,11 +25,6 @@ from mimic.operators import takes  # noqa: E402
 
 
 
-@pytest.fixture(scope="module")
-def characters() -> Path:
-    return need(SHARED / "characters", "the shared test characters")
-
-
 def koala(characters):
     bpy.ops.wm.open_mainfile(filepath=str(characters / "koala.blend"))
     obj = bpy.data.objects["koala"]
