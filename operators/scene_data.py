@@ -143,9 +143,27 @@ def _measure_sides(obj, controls: list[Control]) -> dict[str, str]:
     return out
 
 
+def _face_locations(arm, char: Character) -> list[Control]:
+    """The face control bones' location channels (``rig_face``: which bones, their ranges) as BONE
+    controls ``location[0..2]``; sets ``char.face_scale`` and ``char.bone_motions`` (what each
+    face-rig role bone moves, measured on the deformed face)."""
+    from . import rig_face
+    face = rig_face.face_control_bones(arm, char.head_bone, char.eye_bones)
+    char.face_scale = rig_face.face_scale(arm, char.head_bone, face)
+    out, ranges = [], {}
+    for name in face:
+        ranges[name] = rig_face.location_ranges(arm.pose.bones[name], char.face_scale)
+        for axis, r in enumerate(ranges[name]):
+            if r is not None:
+                out.append(Control(BONE, arm.name, name, channel=f"location[{axis}]", minimum=r[0], maximum=r[1]))
+    char.bone_motions = rig_face.measure_motions(arm, face, ranges)
+    return out
+
+
 def describe(obj: bpy.types.Object, head_bone: str | None = None, head_object: str | None = None) -> Character:
     """The ``Character`` for one target object: its shape keys, custom properties and, for an
-    armature, its pose bones' custom properties and the head / eye bones (named or auto-found).
+    armature, its pose bones' custom properties, the head / eye bones (named or auto-found) and
+    the face control bones' location channels (``rig_face``: Rigify lips, lids, brows, jaw ...).
     ``head_object`` names an object (the target itself, a parent empty, ...) whose own rotation
     head pose drives instead of a bone."""
     controls: list[Control] = []
@@ -170,6 +188,7 @@ def describe(obj: bpy.types.Object, head_bone: str | None = None, head_object: s
             for axis in range(3):
                 controls.append(Control(BONE, obj.name, name, channel=f"rotation_euler[{axis}]",
                                         minimum=-np.pi, maximum=np.pi))
+        controls.extend(_face_locations(obj, char))
     elif head_bone:
         raise InputError(f"a head bone needs an armature target; '{obj.name}' is a {obj.type.lower()}")
     if head_object:

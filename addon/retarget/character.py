@@ -62,6 +62,12 @@ class Character:
     # bone channels and pose-bone properties: the bone's head. Controls left out were not measured
     # (object custom properties). Name matching follows it when a name's side disagrees.
     measured_sides: dict = field(default_factory=dict)
+    # face-rig bones (those ``methods.arkit.rigify.ROLES`` names) -> how the deformed face moves per
+    # unit of each location channel: 3 rows (location[0], [1], [2]) of (dx, dy, dz) in character
+    # space, measured on the evaluated mesh by ``scene_data.describe``; and the head's size (the head
+    # bone's length, else the face bones' extent), the unit of face-rig ranges and distances
+    bone_motions: dict = field(default_factory=dict)
+    face_scale: float = 0.0
 
     def find(self, key: str) -> Control | None:
         for c in self.controls:

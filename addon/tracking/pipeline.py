@@ -46,7 +46,8 @@ def track_video(path: str | Path, *, fps: float | None = None, estimator: str | 
 
     ``fps`` sets the frame rate of image sequences (default 30) or overrides a video's.
     ``estimator`` names a coefficient estimator (``estimators.names()``; default "mediapipe").
-    ``progress`` receives ``Progress`` events; returning False cancels (raises ``Cancelled``).
+    ``progress`` receives ``Progress`` events (``total``: the decoded frame count, counted first for a
+    video); returning False cancels (raises ``Cancelled``).
     Raises ``InputError`` for unreadable input. A clip with no face gives an empty ``tracks``
     list and a ``NoFaceWarning``.
     """
@@ -56,7 +57,10 @@ def track_video(path: str | Path, *, fps: float | None = None, estimator: str | 
     tracker = FaceTracker(est, options)
     times: list[float] = []
     cuts: list[int] = []
-    total = source.declared_frame_count
+    # progress counts the frames a video really has, not its container's claim (obama.mp4 declares 158
+    # and decodes 55): a counting pass without colour conversion costs ~0.7 ms a frame, ~3 % of tracking
+    total = (source.count_frames() if progress is not None and source.kind == "video"
+             else source.declared_frame_count)
     run = stats if stats is not None else RunStats()
     t_wait = 0.0
     background = {"shots": 0.0, "detect": 0.0}

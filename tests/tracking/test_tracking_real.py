@@ -65,3 +65,11 @@ def test_hamilton_audience_shot_has_several_faces(hamilton_tracks):
     assert counts[211:275].max() >= 2
     ids = {t.id for t in hamilton_tracks.tracks}
     assert len(ids) == len(hamilton_tracks.tracks)
+
+
+def test_progress_counts_decoded_frames_not_the_containers_claim(media, models_dir):
+    from mimic.addon import track_video
+    events = []
+    tracks = track_video(media / "obama.mp4", progress=lambda e: events.append((e.done, e.total)))
+    assert tracks.declared_frame_count == 158 and tracks.frame_count == 55     # the container's claim is wrong
+    assert events and all(total == 55 for _, total in events), events[:3]

@@ -26,6 +26,8 @@ control (``Basis`` excluded), in order:
 3. the synonym table ``SYNONYMS`` (target stem → ARKit stems with gains), resolved with rules 1–2.
 
 Nothing else: no nearest-string guessing. Unmatched targets and sources are reported.
+Bone location channels are matched by what the bone moves, not by name: the face-rig role table
+of ``rigify.py`` (Rigify's ``lips.L``, ``lid.T.L.002``, ``brow.T.L.002``, ``jaw_master`` ...).
 
 Sides are checked by geometry where the Character carries ``measured_sides`` (``scene_data.describe``
 measures where each shape key's displacement lies, and each bone's side): a control whose name
@@ -54,6 +56,7 @@ import re
 from ...channels import ARKIT_52
 from ...retarget.character import PROPERTY, SHAPE_KEY, Character, Control
 from .mapping import Mapping, MappingRow
+from . import rigify
 from ...retarget import rotation
 from ...retarget.rotation import POSE_AXIS, POSE_SOURCES
 
@@ -245,6 +248,9 @@ def auto_match(character: Character, sources=None) -> Mapping:
         for source, gain in found:
             mapping.rows.append(MappingRow(source, c.key, gain=gain))
             used.add(source)
+
+    # face-rig bones (Rigify lips / lids / brows / jaw) by what they measurably move (rigify.py)
+    used |= rigify.add_face_rows(character, mapping, [s for s in sources if s not in pose])
 
     for source, control in rotation.default_rows(_eyes_by_geometry(character, mapping), list(pose)):
         mapping.controls[control.key] = control
