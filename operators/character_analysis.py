@@ -756,6 +756,11 @@ def library_steps(obj, character: Character, cache_dir: str | Path | None = None
     values = lib.sample_poses(controls, n_random, seed, pairs=pairs)
     region = yield from face_region_steps(obj, controls, ids, cancel=cancel, progress=progress)
     pos = yield from evaluate_steps(obj, controls, values, region, progress=progress, cancel=cancel)
+    if given is None:                       # automatic points: the lower lip checked by what the controls do
+        ids, note = lib.moving_lower_lip(ids, region, pos, values)
+        if note:
+            notes.append(note)
+            conf[lib.LANDMARK_NAMES.index("lip_lower")] = min(conf[lib.LANDMARK_NAMES.index("lip_lower")], 0.5)
     column = {int(v): k for k, v in enumerate(region)}
     lm = np.full((len(values), len(lib.LANDMARK_NAMES), 3), np.nan, np.float32)
     for j, v in enumerate(ids):

@@ -17,7 +17,7 @@ Scored: Pearson r per signal between the human's and the character's signal over
 a face; eye signals only where the clip has blinks (the human's eyelid opening drops below half
 its neutral opening); "sides": the actor's left signal correlates with the character's left at
 least as well as with its right. The character's landmark vertices for measuring are the
-automatic ones of the original character (the same for every method). Timing: prepare + train
+automatic ones of the original character, as the pose library checks them (the same for every method). Timing: prepare + train
 wall time per character, and inference per frame per character (the model's prediction; the
 feature extraction per track is listed apart, since it is shared by every character).
 
@@ -248,8 +248,10 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
             ids, box = lib.landmark_array(vertices), None
         else:
             found = auto_landmarks(obj, size=LANDMARK_SIZE)
-            ids = found.ids()
             box = render_face_box(found)
+            # measured on the landmark vertices exprgen itself would use (the automatic ones, the lower
+            # lip checked by what the controls do), for both methods alike
+            ids = api.pose_library(obj, describe(obj), cache_dir=cache / f"{name}-measure", samples=50)[0].landmark_ids
         with_fer = name in FER_CHARACTERS
         res = {"keys": len(obj.data.shape_keys.key_blocks) - 1, "arkit": {}, "exprgen": {}, "fer": {}}
         character = describe(obj)

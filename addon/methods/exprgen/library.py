@@ -294,3 +294,39 @@ def save_landmarks(path: str | Path, vertices: dict[str, int], vertex_count: int
 def landmark_array(vertices: dict[str, int]) -> np.ndarray:
     """(20,) int32 vertex index per ``LANDMARK_NAMES`` entry, -1 where not given."""
     return np.array([vertices.get(n, -1) for n in LANDMARK_NAMES], np.int32)
+
+
+def moving_lower_lip(ids: np.ndarray, region_ids: np.ndarray, positions: np.ndarray, values: np.ndarray,
+                     still: float = 0.3) -> tuple[np.ndarray, str | None]:
+    """Check the automatic ``lip_lower`` by what the controls do: among the front vertices below the nose
+    and near the face's mid-line (within 15 % of the mouth's width), the one that some single control
+    moves down the most is the lower lip / jaw. When the automatic point moves less than ``still`` of
+    that (the landmark model put the mouth on a muzzle above the real mouth line), it is replaced.
+    ``positions``: (P, R, 3) region vertices per pose (Blender axes, Z up, front -Y); returns the ids
+    and a note (None when unchanged)."""
+    L = {n: i for i, n in enumerate(LANDMARK_NAMES)}
+    need = ("lip_lower", "mouth_corner_left", "mouth_corner_right", "nose_tip")
+    col = {int(v): k for k, v in enumerate(region_ids)}
+    if any(int(ids[L[n]]) not in col for n in need):
+        return ids, None
+    singles = sorted({r for rows in single_control_rows(values).values() for r in rows})
+    if not singles:
+        return ids, None
+    p0 = np.asarray(positions[0], np.float64)
+    down = np.max(p0[None, :, 2] - np.asarray(positions[singles], np.float64)[:, :, 2], axis=0)
+    cl, cr, nose = (p0[col[int(ids[L[n]])]] for n in ("mouth_corner_left", "mouth_corner_right", "nose_tip"))
+    width = abs(cl[0] - cr[0])
+    window = (np.abs(p0[:, 0] - 0.5 * (cl[0] + cr[0])) < 0.15 * width) & (p0[:, 2] < nose[2]) \
+        & (p0[:, 2] > nose[2] - 3.0 * width)
+    if window.sum() < 2:
+        return ids, None
+    window &= p0[:, 1] <= np.percentile(p0[window, 1], 40)        # the front of that strip
+    best = int(np.flatnonzero(window)[np.argmax(down[window])])
+    current = col[int(ids[L["lip_lower"]])]
+    if down[best] <= 0 or down[current] >= still * down[best]:
+        return ids, None
+    out = ids.copy()
+    out[L["lip_lower"]] = int(region_ids[best])
+    return out, (f"lip_lower: the automatic point (vertex {int(ids[L['lip_lower']])}) hardly moves with any control "
+                 f"({down[current]:.4f}); took vertex {int(region_ids[best])}, which a control moves down "
+                 f"{down[best]:.4f}")

@@ -296,3 +296,28 @@ def test_method_build_caches_the_model(bank, tmp_path):
     assert c.build_report["exprgen"]["cached"] is False
     with pytest.raises(InputError, match="primary"):
         EM.CmlpMethod.build(character, {}, library=library, cache_dir=tmp_path)
+
+
+def test_a_lower_lip_that_no_control_moves_is_replaced_by_the_one_that_moves():
+    """The automatic lower-lip point on a muzzle above the real mouth (the tiger's case): the vertex a
+    single control moves down the most, near the mid-line below the nose, takes its place."""
+    from mimic.addon.methods.exprgen import library as lib
+    names = lib.LANDMARK_NAMES
+    # region vertices: 0 nose tip, 1 corner L, 2 corner R, 3 muzzle (auto lip_lower), 4 jaw (real lip),
+    # 5 the back of the mouth (behind: never a lip)
+    p0 = np.array([[0, -0.1, 0.0], [0.03, -0.08, -0.03], [-0.03, -0.08, -0.03], [0, -0.1, -0.015],
+                   [0, -0.1, -0.05], [0, 0.02, -0.04]], float)
+    values = np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0]], np.float32)     # neutral, control 0, control 1
+    pos = np.stack([p0, p0 + [[0, 0, 0], [0, 0, 0], [0, 0, 0], [0, 0, -0.001], [0, 0, -0.02], [0, 0, -0.05]], p0])
+    ids = np.full(len(names), -1, np.int32)
+    for n, v in (("nose_tip", 0), ("mouth_corner_left", 1), ("mouth_corner_right", 2), ("lip_lower", 3)):
+        ids[names.index(n)] = v
+    region = np.arange(6, dtype=np.int32) + 100                              # mesh vertex = 100 + column
+    ids = np.where(ids >= 0, ids + 100, -1).astype(np.int32)
+    out, note = lib.moving_lower_lip(ids, region, pos, values)
+    assert out[names.index("lip_lower")] == 104 and "hardly moves" in note
+    # a lower lip that moves with the mouth control is kept
+    pos2 = pos.copy()
+    pos2[1, 3, 2] = p0[3, 2] - 0.015
+    kept, note2 = lib.moving_lower_lip(ids, region, pos2, values)
+    assert kept[names.index("lip_lower")] == 103 and note2 is None
