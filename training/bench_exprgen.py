@@ -19,7 +19,8 @@ its neutral opening); "sides": the actor's left signal correlates with the chara
 least as well as with its right. The character's landmark vertices for measuring are the
 automatic ones of the original character, as the pose library checks them (the same for every method). Timing: prepare + train
 wall time per character, and inference per frame per character (the model's prediction; the
-feature extraction per track is listed apart, since it is shared by every character).
+feature extraction from the track's landmarks is listed apart; each character's solve does it again,
+so a character's full cost per frame is the two added).
 
 Writes docs/benchmarks.md between ``<!-- exprgen -->`` markers and the raw figures to
 ``.cache/bench/exprgen.json``.
@@ -282,7 +283,7 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
             if with_fer:
                 res["fer"][clip]["exprgen"] = agreement(
                     fer_h[clip], fer_character(obj, controls, values[picks[clip]], box, fer))
-        # inference: the model's prediction per frame (features per track are shared by every character)
+        # inference: the model's prediction per frame; the features from the landmarks are timed apart
         track = tracks[clips[-1]].main_track()
         channels, present = core.source_values(tracks[clips[-1]], track)
         src = core.Source(tracks[clips[-1]], track, channels, present)
@@ -361,8 +362,9 @@ def report(r: dict) -> str:
     track_ms = r["clips"][clips[-1]]["tracking_ms_per_frame"]
     lines += ["", f"Speed, measured in this run beside tracking the clip itself ({clips[-1]}: "
               f"{track_ms:.1f} ms a frame end to end, every face): inference is the model's prediction per frame "
-              "and character; the features are computed once per track and shared by every character.", "",
-              "| character | keys | prepare + train (s) | inference ms / frame | ÷ tracking | features ms / frame (per track) "
+              "and character; the features from the track's landmarks are timed apart (each character's solve "
+              "computes them again: a character costs the two added).", "",
+              "| character | keys | prepare + train (s) | inference ms / frame | ÷ tracking | features ms / frame (per character solve) "
               "| library poses | fit rms (range) |", "|---|---|---|---|---|---|---|---|"]
     for name, res in r["characters"].items():
         t = res["train"]

@@ -6,6 +6,7 @@ retargeters work on it, and the Blender layer writes the results back by ``Contr
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 SHAPE_KEY = "shape_key"   # a mesh shape key's value: name = key block name
@@ -77,3 +78,37 @@ class Character:
 
     def shape_keys(self) -> list[Control]:
         return [c for c in self.controls if c.kind == SHAPE_KEY]
+
+
+def armature_object(character: Character) -> str:
+    """The object that owns the character's bones: that of any bone control, else the character name."""
+    for c in character.controls:
+        if c.kind == BONE or (c.kind == PROPERTY and c.bone):
+            return c.object
+    return character.name
+
+
+def bone_exists(character: Character, bone: str) -> bool:
+    """Whether the character has this pose bone: listed in ``bones`` (when the list is known), named
+    as its head / eye bone (when it is not), or owning a bone control."""
+    if not bone:
+        return False
+    if any(c.kind == BONE and c.name == bone for c in character.controls):
+        return True
+    if character.bones:
+        return bone in character.bones
+    return bone == character.head_bone or bone in character.eye_bones
+
+
+def resolve(character: Character, kind: str, name: str, channel: str = "", bone: str = "") -> list[Control]:
+    """The character's controls with this (kind, name, channel, bone), on any object.
+
+    A bone channel the character does not list as a control is still resolved (on the armature
+    object) when the bone itself is known (``bones``, ``head_bone``, ``eye_bones``).
+    """
+    found = [c for c in character.controls
+             if c.kind == kind and c.name == name and (kind != BONE or c.channel == channel)
+             and (kind != PROPERTY or c.bone == bone)]
+    if not found and kind == BONE and channel and bone_exists(character, name):
+        found = [Control(BONE, armature_object(character), name, channel, minimum=-math.pi, maximum=math.pi)]
+    return found

@@ -324,8 +324,3 @@ def retarget(tracks: Tracks, character: Character | Method, *, track_id: int | N
     }
     return TargetCurves(method.character.name, frames, sol.controls, scene_values.astype(np.float32), report)
 
-
-def create_mapping(character: Character, mapping=None):
-    """The arkit method's mapping for ``character`` (kept for scripts; see ``methods/arkit``)."""
-    from ..methods.arkit.method import create_mapping as arkit_mapping
-    return arkit_mapping(character, mapping)

@@ -18,7 +18,7 @@ import math
 import numpy as np
 
 from . import posemath
-from .character import BONE, OBJECT, Character, Control
+from .character import BONE, OBJECT, Character, Control, resolve
 
 POSE_SOURCES: tuple[str, ...] = ("headYaw", "headPitch", "headRoll",
                                  "leftEyeYaw", "leftEyePitch", "rightEyeYaw", "rightEyePitch")
@@ -35,17 +35,6 @@ def _split(source: str) -> tuple[str, str]:
     return part, angle
 
 
-def bone_exists(character: Character, bone: str) -> bool:
-    return bool(bone) and (not character.bones or bone in character.bones)
-
-
-def _armature(character: Character) -> str:
-    for c in character.controls:
-        if c.kind == BONE:
-            return c.object
-    return character.name
-
-
 def default_rows(character: Character, sources=POSE_SOURCES) -> list[tuple[str, Control]]:
     """``(pose source, rotation control)`` pairs for the character's head / eye bones or head object."""
     right_eye, left_eye = character.eye_bones
@@ -58,15 +47,7 @@ def default_rows(character: Character, sources=POSE_SOURCES) -> list[tuple[str, 
             rows.append((source, Control(OBJECT, character.head_object, character.head_object,
                                          channel=f"rotation_euler[{axis}]", minimum=-math.pi, maximum=math.pi)))
             continue
-        bone = bones[part]
-        if not bone_exists(character, bone):
-            continue
-        key = Control(BONE, _armature(character), bone, channel=f"rotation_euler[{axis}]").key
-        control = character.find(key)
-        if control is None:
-            control = Control(BONE, _armature(character), bone, channel=f"rotation_euler[{axis}]",
-                              minimum=-math.pi, maximum=math.pi)
-        rows.append((source, control))
+        rows += [(source, c) for c in resolve(character, BONE, bones[part], f"rotation_euler[{axis}]")]
     return rows
 
 

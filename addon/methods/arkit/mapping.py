@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 from ...channels import ARKIT_52
-from ...retarget.character import BONE, PROPERTY, SHAPE_KEY, Character, Control
+from ...retarget.character import BONE, PROPERTY, SHAPE_KEY, Character, Control, bone_exists, resolve  # noqa: F401
 from ...errors import InputError, OutputError, read_json
 
 SCHEMA = "mimic.mapping"
@@ -203,40 +203,6 @@ def _number(value, what: str, allow_none: bool = False):
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise InputError(f"mapping preset: {what} must be a finite number, got {value!r}")
     return float(value)
-
-
-def _armature_object(character: Character) -> str:
-    """The object that owns the character's bones: that of any bone control, else the character name."""
-    for c in character.controls:
-        if c.kind == BONE or (c.kind == PROPERTY and c.bone):
-            return c.object
-    return character.name
-
-
-def bone_exists(character: Character, bone: str) -> bool:
-    """Whether the character has this pose bone: listed in ``bones`` (when the list is known), named
-    as its head / eye bone (when it is not), or owning a bone control."""
-    if not bone:
-        return False
-    if any(c.kind == BONE and c.name == bone for c in character.controls):
-        return True
-    if character.bones:
-        return bone in character.bones
-    return bone == character.head_bone or bone in character.eye_bones
-
-
-def resolve(character: Character, kind: str, name: str, channel: str = "", bone: str = "") -> list[Control]:
-    """The character's controls with this (kind, name, channel, bone), on any object.
-
-    A bone channel the character does not list as a control is still resolved (on the armature
-    object) when the bone itself is known (``bones``, ``head_bone``, ``eye_bones``).
-    """
-    found = [c for c in character.controls
-             if c.kind == kind and c.name == name and (kind != BONE or c.channel == channel)
-             and (kind != PROPERTY or c.bone == bone)]
-    if not found and kind == BONE and channel and bone_exists(character, name):
-        found = [Control(BONE, _armature_object(character), name, channel, minimum=-math.pi, maximum=math.pi)]
-    return found
 
 
 def from_preset(doc, character: Character) -> Mapping:

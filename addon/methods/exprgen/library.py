@@ -199,21 +199,7 @@ class PoseLibrary:
         if self.thumbnails is not None:
             arrays["thumbnails"] = np.asarray(self.thumbnails, np.uint8)
             arrays["thumbnail_poses"] = np.asarray(self.thumbnail_poses, np.int32)
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.npz", dir=path.parent)
-        except OSError as exc:
-            raise OutputError(f"cannot write the pose library to {path.parent} ({exc})") from None
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, **arrays)
-            os.replace(tmp, path)
-        except BaseException:
-            try:
-                os.unlink(tmp)
-            except OSError:
-                pass
-            raise
+        write_npz(path, arrays, "the pose library")
         return path
 
     @classmethod
@@ -272,6 +258,28 @@ def load_landmarks(path: str | Path, vertex_count: int) -> dict[str, int]:
         raise InputError(f"{path}: unsupported landmark file version {data.get('version')!r} "
                          f"(this Mimic reads version {LANDMARKS_VERSION})")
     return validate_landmarks(data.get("vertices"), vertex_count, str(path))
+
+
+def write_npz(path: str | Path, arrays: dict, what: str, compressed: bool = False) -> Path:
+    """Write ``arrays`` to an .npz atomically: a temp file in the same folder, then ``os.replace`` (a
+    killed run never leaves a truncated file). ``what`` names it in the ``OutputError``."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=path.stem + ".", suffix=".tmp.npz", dir=path.parent)
+    except OSError as exc:
+        raise OutputError(f"cannot write {what} to {path.parent} ({exc})") from None
+    try:
+        with os.fdopen(fd, "wb") as f:
+            (np.savez_compressed if compressed else np.savez)(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+    return path
 
 
 def save_landmarks(path: str | Path, vertices: dict[str, int], vertex_count: int | None = None) -> Path:

@@ -22,8 +22,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -32,6 +30,7 @@ import numpy as np
 from ...errors import InputError
 from . import features as F
 from . import learn
+from .library import write_npz
 
 FORMAT = "mimic-exprgen-model"
 VERSION = 1
@@ -220,16 +219,7 @@ class ExprgenModel:
 
 
 def _atomic_npz(path: Path, meta: dict, **arrays) -> Path:
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, meta=np.array(json.dumps(meta)), **arrays)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return write_npz(path, {"meta": np.array(json.dumps(meta)), **arrays}, "the trained model", compressed=True)
 
 
 def _read_npz(path, fmt: str) -> tuple[dict, dict]:
