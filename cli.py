@@ -490,8 +490,10 @@ def cmd_track(mimic, args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", NoFaceWarning)
         warnings.simplefilter("always", PeopleWarning)
+        from mimic.addon.tracking.pipeline import RunStats, TrackerOptions
+        run = RunStats()
         result = track_video(args.input, fps=args.fps, estimator=args.estimator, progress=progress,
-                             people=not args.no_people)
+                             people=not args.no_people, stats=run)
     for w in caught:
         if issubclass(w.category, (NoFaceWarning, PeopleWarning)):
             print(f"warning: {w.message}", file=sys.stderr)
@@ -501,6 +503,9 @@ def cmd_track(mimic, args) -> int:
     with _writing(out):
         tracks_mod.save(result, out)
     print(f"wrote {out} ({len(result.tracks)} track(s), {_frames_line(result)})", file=sys.stderr)
+    if run.dropped:
+        print(f"left out {len(run.dropped)} fragment(s) shorter than {TrackerOptions().min_track_frames} frames: "
+              + ", ".join(f"track {tid} ({n} frame{'s' * (n != 1)})" for tid, n in run.dropped), file=sys.stderr)
     if result.people is not None and result.tracks:
         _print_people(result)
     if args.people_sheet:

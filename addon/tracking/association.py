@@ -101,21 +101,42 @@ class TrackAssociator:
         else:
             self._observed.append((t, np.asarray(box, np.float64), False))
 
-    def needs_detection(self, scheduled: bool = False) -> bool:
-        """Whether the detector must run now: a track was lost, none is live, or a scheduled run."""
-        return bool(self._frame.lost) or not self.active or scheduled
+    def needs_detection(self, scheduled: bool = False, dormant: bool = False) -> bool:
+        """Whether the detector must run now: a track was lost, none is live, or a scheduled run; with
+        ``dormant``, also while a track of this shot is dormant (to find it again soon)."""
+        return bool(self._frame.lost) or not self.active or scheduled or (dormant and bool(self.dormant))
+
+    def revivable(self, box: np.ndarray) -> int | None:
+        """The id of the dormant track of this shot that a face at ``box`` would revive (see ``claim``)."""
+        box = np.asarray(box, np.float64)
+        best, best_iou = None, self.revive_iou
+        for t in self.dormant:
+            iou = box_iou(box, t.box)
+            if t.shot == self.shot and iou > best_iou:
+                best, best_iou = t, iou
+        return None if best is None else best.id
 
     def full(self) -> bool:
         """``max_faces`` faces are observed this frame (further detector boxes are ignored)."""
         return len(self._observed) >= self.max_faces
 
     def covered(self, box: np.ndarray) -> int | None:
-        """The id of the face observed this frame whose box contains ``box``'s centre (already tracked)."""
+        """The id of the face observed this frame whose box contains ``box``'s centre (already tracked).
+
+        Not covered, though, when ``box`` overlaps a dormant track of this shot more than that face: beside a
+        tracked face, a detector box for a lost neighbour often has its centre just inside the tracked one's
+        box (hamilton's audience shot: a lost profile beside a tracked face, IoU 0.51 vs 0.25)."""
         cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
         for t, b, _ in self._observed:
             if b[0] <= cx <= b[2] and b[1] <= cy <= b[3]:
+                lost = self.revivable(box)
+                if lost is not None and self._iou_dormant(box, lost) > box_iou(box, b):
+                    return None
                 return t.id
         return None
+
+    def _iou_dormant(self, box: np.ndarray, track_id: int) -> float:
+        return box_iou(np.asarray(box, np.float64), next(t.box for t in self.dormant if t.id == track_id))
 
     def duplicate(self, box: np.ndarray) -> int | None:
         """The id of the first face observed this frame that ``box`` overlaps by more than ``duplicate_iou``."""
@@ -212,11 +233,9 @@ class TrackAssociator:
         return self.next_id - 1
 
     def _revive(self, box: np.ndarray) -> TrackState | None:
-        best, best_iou = None, self.revive_iou
-        for t in self.dormant:
-            iou = box_iou(box, t.box)
-            if t.shot == self.shot and iou > best_iou:
-                best, best_iou = t, iou
-        if best is not None:
-            self.dormant.remove(best)
+        tid = self.revivable(box)
+        if tid is None:
+            return None
+        best = next(t for t in self.dormant if t.id == tid)
+        self.dormant.remove(best)
         return best

@@ -40,6 +40,8 @@ class RunStats:
     stages: dict = field(default_factory=dict)          # main-thread seconds per stage
     background: dict = field(default_factory=dict)      # background-thread seconds (shot cuts, scheduled detection)
     detector_frames: int = 0
+    landmark_runs: int = 0                              # landmark model runs (one a face a frame, plus retries)
+    dropped: list = field(default_factory=list)         # (track id, frames) of fragments left out (``FaceTracker.fragment``)
     people: dict = field(default_factory=dict)          # casting.Collector's figures (embeddings, chips, seconds)
 
 
@@ -133,6 +135,7 @@ def track_video(path: str | Path, *, fps: float | None = None, estimator: str | 
     run.frames, run.total = n, time.perf_counter() - t_start
     run.wait_decode = t_wait
     run.stages, run.detector_frames = dict(tracker.stats.seconds), tracker.stats.detector_frames
+    run.landmark_runs, run.dropped = tracker.stats.landmark_runs, list(tracker.stats.dropped)
     run.background = dict(background)
     if not tracks:
         warnings.warn(f"no face found in {source.path.name} ({n} frames)", NoFaceWarning, stacklevel=2)

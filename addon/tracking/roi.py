@@ -75,8 +75,15 @@ def from_landmarks(landmarks: np.ndarray) -> Roi:
     return _square(cx, cy, u.max() - u.min(), v.max() - v.min(), angle)
 
 
-def adjusted(roi: Roi, angle_offset: float, size_ratio: float) -> Roi:
-    return Roi(roi.cx, roi.cy, roi.side * size_ratio, roi.angle + angle_offset)
+def adjusted(roi: Roi, angle_offset: float, size_ratio: float, dx: float = 0.0, dy: float = 0.0) -> Roi:
+    """``roi`` rolled by ``angle_offset``, scaled by ``size_ratio`` and moved by (dx, dy) × its side."""
+    return Roi(roi.cx + dx * roi.side, roi.cy + dy * roi.side, roi.side * size_ratio, roi.angle + angle_offset)
+
+
+def relation(base: Roi, roi: Roi) -> tuple[float, float, float, float]:
+    """The ``adjusted`` arguments that turn ``base`` into ``roi`` (to try the same adjustment next frame)."""
+    return (roi.angle - base.angle, roi.side / base.side, (roi.cx - base.cx) / base.side,
+            (roi.cy - base.cy) / base.side)
 
 
 def variants(roi: Roi) -> list[Roi]:
@@ -89,10 +96,29 @@ def variants(roi: Roi) -> list[Roi]:
             for da, ds in ((-15, 1.0), (15, 1.0), (0, 0.8), (0, 1.2), (-15, 0.8), (15, 0.8))]
 
 
+def upright(box: np.ndarray) -> list[Roi]:
+    """Crops around a detector box that ignore its eye keypoints: upright and rolled by ±20°, at the
+    usual size and 20 % tighter.
+
+    On a near-profile face the detector's two eye keypoints nearly coincide, so the roll taken from
+    them is noise and the landmark model rejects the crop (hamilton's audience shot: presence 0.0
+    from the keypoints' crop, 0.96-1.0 upright or rolled 20°).
+    """
+    cx, cy = (box[0] + box[2]) / 2, (box[1] + box[3]) / 2
+    side = max(box[2] - box[0], box[3] - box[1]) * ROI_SCALE
+    return [Roi(float(cx), float(cy), float(side * ds), float(np.radians(da)))
+            for ds in (1.0, 0.8) for da in (0, -20, 20)]
+
+
 def landmark_box(landmarks: np.ndarray) -> np.ndarray:
     """Axis-aligned (x0, y0, x1, y1) box of the face mesh landmarks."""
     p = landmarks[:468, :2]
     return np.array([p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()], np.float64)
+
+
+def box_side(box: np.ndarray) -> float:
+    """The longer side of an (x0, y0, x1, y1) box."""
+    return float(max(box[2] - box[0], box[3] - box[1]))
 
 
 def inside_fraction(box: np.ndarray, width: int, height: int) -> float:

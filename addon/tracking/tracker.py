@@ -39,10 +39,14 @@ class TrackerOptions:
     max_faces: int = 8
     min_face_px: float = 24.0        # ignore faces smaller than this (landmark box side)
     max_gap: int = 15                # frames a lost face may be missing and keep its id
+    dormant_interval: int = 2        # frames between detector runs while a face of the shot is lost
     revive_iou: float = 0.3
     duplicate_iou: float = 0.5
     full_range: bool = True          # also run the full-range detector (small / distant faces)
     min_inside: float = 0.6          # fraction of a face box that must stay inside the frame
+    min_track_frames: int = 5        # shorter tracks are left out (``stats.dropped``) unless they fill their shot
+    max_scale_step: float = 0.12     # a tracked face's size may change by this fraction a frame (more: a
+                                     # collapsed fit, e.g. a profile's landmarks shrinking onto an ear)
 
 
 class _Spill:
@@ -148,12 +152,16 @@ class _Live:
     id: int
     buffer: _Buffer
     landmarks: np.ndarray          # last landmarks (image px)
-    adjust: tuple[float, float] = (0.0, 1.0)   # (angle offset, size ratio) of the crop that last worked
+    # the crop that last worked, relative to the crop from the previous landmarks: ``roi.relation``
+    adjust: tuple[float, float, float, float] = (0.0, 1.0, 0.0, 0.0)
+    roi: roi_mod.Roi | None = None  # that crop itself (tried as it is when the adjusted one fails)
 
 
 @dataclass
 class TrackerStats:
     detector_frames: int = 0
+    landmark_runs: int = 0                                   # landmark model runs (a face a frame, plus retries)
+    dropped: list = field(default_factory=list)              # (track id, frames) of fragments left out
     seconds: dict = field(default_factory=lambda: {"detect": 0.0, "landmarks": 0.0, "estimate": 0.0,
                                                    "pose": 0.0})
 
@@ -197,6 +205,8 @@ class FaceTracker:
         # ``face(track_id, frame, box, presence, rotation, image, landmarks)`` and ``end(track_id)``, e.g. the
         # identity chips of ``casting.Collector``; None: nobody
         self.observer = None
+        self._shot_starts: list[int] = []   # first frame of each shot seen
+        self._last_frame = -1
 
     @property
     def next_id(self) -> int:
@@ -214,6 +224,17 @@ class FaceTracker:
             self.observer.end(track_id)
         if live.buffer.n:
             self.finished.append(live.buffer.freeze(live.id))
+
+    def fragment(self, track: Track) -> bool:
+        """Whether ``track`` is shorter than ``min_track_frames`` and does not fill its whole shot (a face
+        confirmed on a frame or two: a hand, a profile the landmark model takes only now and then)."""
+        n = len(track.frames)
+        if n >= self.opt.min_track_frames or n == 0:
+            return False
+        first, last = int(track.frames[0]), int(track.frames[-1])
+        start = max((c for c in self._shot_starts if c <= first), default=0)
+        end = min((c for c in self._shot_starts if c > first), default=self._last_frame + 1) - 1
+        return not (first == start and last == end)
 
     def detect(self, image: np.ndarray) -> list[Detection]:
         """Faces found by every detector, merged (thread-safe: the pipeline calls it ahead of time)."""
@@ -244,27 +265,32 @@ class FaceTracker:
         t0 = time.perf_counter()
         res = self.landmarker(image, roi)
         self.stats.seconds["landmarks"] += time.perf_counter() - t0
+        self.stats.landmark_runs += 1
         return res
 
-    def _fit(self, image: np.ndarray, roi: roi_mod.Roi, search: bool = True, first: roi_mod.Roi | None = None):
+    def _fit(self, image: np.ndarray, roi: roi_mod.Roi, search: bool = True, first: list[roi_mod.Roi] = (),
+             extra: list[roi_mod.Roi] = (), size: float | None = None):
         """Landmarks in ``roi`` (or, if the face is not confirmed there, in the first nearby crop that works).
 
-        ``first`` is tried before ``roi`` (the crop adjustment that worked on the previous frame).
+        ``first`` is tried before ``roi`` (the crops that worked on the previous frame), ``extra``
+        after the nearby crops (e.g. ``roi.upright`` crops of a detector box). ``size``: the face's size on
+        the previous frame (landmark box side); a fit more than ``max_scale_step`` off it is not the face.
         Returns (LandmarkResult, Roi) or None when no crop confirms a usable face.
         """
         h, w = image.shape[:2]
-        candidates = [roi] + (roi_mod.variants(roi) if search else [])
-        if first is not None and first != roi:
-            candidates.insert(0, first)
+        candidates = [c for c in first if c is not None and c != roi]
+        candidates += [roi] + (roi_mod.variants(roi) if search else []) + list(extra)
         for candidate in candidates:
             res = self._landmarks(image, candidate)
-            if res.presence >= self.opt.presence_threshold and self._usable(res.landmarks, w, h):
+            if res.presence >= self.opt.presence_threshold and self._usable(res.landmarks, w, h, size):
                 return res, candidate
         return None
 
-    def _usable(self, landmarks: np.ndarray, width: int, height: int) -> bool:
+    def _usable(self, landmarks: np.ndarray, width: int, height: int, size: float | None = None) -> bool:
         box = roi_mod.landmark_box(landmarks)
-        side = max(box[2] - box[0], box[3] - box[1])
+        side = roi_mod.box_side(box)
+        if size is not None and abs(side / size - 1.0) > self.opt.max_scale_step:
+            return False
         return side >= self.opt.min_face_px and roi_mod.inside_fraction(box, width, height) >= self.opt.min_inside
 
     # -- main step -------------------------------------------------------------------------------
@@ -274,6 +300,9 @@ class FaceTracker:
         for this frame if it was computed ahead of time (see ``scheduled``)."""
         h, w = image.shape[:2]
         assoc = self.assoc
+        if cut or not self._shot_starts:
+            self._shot_starts.append(index)
+        self._last_frame = index
         for tid in assoc.start(index, cut):   # a cut ends every track; dormant ones missing too long end
             self._end(tid)
 
@@ -283,23 +312,35 @@ class FaceTracker:
         for tid in assoc.live_ids():
             live = self.live[tid]
             base = roi_mod.from_landmarks(live.landmarks)
-            fit = self._fit(image, base, first=roi_mod.adjusted(base, *live.adjust))
+            # a near-profile face is often confirmed only in the crop that worked last frame or in an
+            # upright one: its landmarks' own crop drifts off it
+            fit = self._fit(image, base, first=[roi_mod.adjusted(base, *live.adjust), live.roi],
+                            extra=roi_mod.upright(roi_mod.landmark_box(live.landmarks)),
+                            size=roi_mod.box_side(roi_mod.landmark_box(live.landmarks)))
             if fit is not None:
-                live.adjust = (fit[1].angle - base.angle, fit[1].side / base.side)
+                live.adjust, live.roi = roi_mod.relation(base, fit[1]), fit[1]
                 lms = fit[0].landmarks
                 seen[tid] = (lms, fit[0].presence, fit[1])
                 assoc.follow(tid, roi_mod.landmark_box(lms))
             else:
                 assoc.follow(tid, None)   # lost: dormant until found again or expired
 
-        # 2. detect when needed
-        if assoc.needs_detection(self.scheduled(index, cut)):
-            for det in self._detect(image, detections):
+        # 2. detect when needed; while a face of this shot is lost, every ``dormant_interval`` frames too,
+        # then trying only the boxes that would find a lost face again (the others wait for a scheduled run)
+        scheduled = self.scheduled(index, cut)
+        revive_only = not assoc.needs_detection(scheduled) and index % self.opt.dormant_interval == 0
+        if assoc.needs_detection(scheduled, dormant=revive_only):
+            for det in self._detect(image, detections if scheduled else None):
                 if assoc.full():
                     break
                 if assoc.covered(det.box) is not None:
                     continue  # already tracked
-                fit = self._fit(image, roi_mod.from_detection(det.box, det.keypoints))
+                lost = assoc.revivable(det.box)
+                if revive_only and lost is None:
+                    continue
+                # a lost face is tried first in the crop that last confirmed it
+                fit = self._fit(image, roi_mod.from_detection(det.box, det.keypoints), extra=roi_mod.upright(det.box),
+                                first=[self.live[lost].roi] if lost is not None else ())
                 if fit is None:
                     continue
                 # a second pass from the first landmarks gives the crop tracked frames will see
@@ -309,8 +350,11 @@ class FaceTracker:
                 if claim is None:
                     continue  # duplicate of a face seen this frame
                 tid, is_new = claim
+                adjust = roi_mod.relation(roi_mod.from_landmarks(res.landmarks), roi)
                 if is_new:
-                    self.live[tid] = _Live(tid, _Buffer(), res.landmarks)
+                    self.live[tid] = _Live(tid, _Buffer(), res.landmarks, adjust, roi)
+                else:
+                    self.live[tid].adjust, self.live[tid].roi = adjust, roi
                 seen[tid] = (res.landmarks, res.presence, roi)
 
         # 3. drop duplicates (two tracks converged on one face: the older id stays)
@@ -353,10 +397,16 @@ class FaceTracker:
             self.stats.seconds["estimate"] += t_est
 
     def finish(self) -> list[Track]:
+        """End every track; returns the tracks by id, fragments left out (see ``fragment``)."""
         for tid in self.assoc.end_all():
             self._end(tid)
         self._worker.shutdown(wait=True)
-        tracks = sorted(self.finished, key=lambda t: t.id)
+        tracks = []
+        for t in sorted(self.finished, key=lambda t: t.id):
+            if self.fragment(t):
+                self.stats.dropped.append((t.id, len(t.frames)))
+            else:
+                tracks.append(t)
         for t in tracks:
             t.coefficients = self.estimator.refine_track(t.coefficients, t.landmarks)
         return tracks

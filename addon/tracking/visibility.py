@@ -30,7 +30,7 @@ mouth side's is at least 0.02 within 42 degrees and at most -0.03 on the turned-
 without usable landmarks (a Live Link CSV has none, a synthetic track all zeros) counts as visible:
 nothing is inferred without geometry.
 
-**Rule** (``correct``): a side's channels become ``w * own + (1 - w) * substitute``, where the
+**Rule** (``correct``): a side's channels become ``w² * own + (1 - w²) * substitute``, where the
 substitute is the other side's value (weighted by *its* visibility) or else the side's own last value
 while it was seen (``hold``); a side never seen in the run takes the two sides' mean. So a hidden eye
 blinks with the visible one and a real wink, with both eyes visible (weight 1), is untouched. Eye
@@ -254,6 +254,6 @@ def correct(channels: dict[str, np.ndarray], vis: Visibility,
                 fallback = np.where(np.isfinite(other), 0.5 * (own + other), own)
                 hold = np.where(np.isfinite(hold), hold, fallback)
                 sub = np.where(np.isfinite(other), wt * other + (1 - wt) * hold, hold)
-                new = wo * own + (1 - wo) * sub
+                new = wo ** 2 * own + (1 - wo ** 2) * sub     # a half-seen side counts a quarter
                 out[name] = np.where(np.isfinite(own) & (wo < 1.0), new, own)
     return out

@@ -207,7 +207,8 @@ class FakeEstimator(Estimator):
 
 
 def test_face_tracker_runs_on_injected_models():
-    # A throughout; B missing for frames 10-13 (found again at the scheduled detector run, frame 15); cut at 20
+    # A throughout; B missing for frames 10-13: while it is lost the detector runs every other frame (12, 14:
+    # found again, same id) besides the scheduled runs (0, 15) and the cut (20)
     script = [[A, B]] * 10 + [[A]] * 4 + [[A, B]] * 16
     world = World(script)
     tracker = FaceTracker(FakeEstimator(), TrackerOptions(), detector=world.detect, landmarker=world.landmarks)
@@ -217,14 +218,125 @@ def test_face_tracker_runs_on_injected_models():
         tracker.update(i, image, cut=i == 20)
     tracks = tracker.finish()
 
-    assert world.detector_calls == [0, 10, 15, 20]
-    assert tracker.stats.detector_frames == 4
+    assert world.detector_calls == [0, 10, 12, 14, 15, 20]
+    assert tracker.stats.detector_frames == 6
     assert [t.id for t in tracks] == [0, 1, 2, 3]
     frames = {t.id: t.frames.tolist() for t in tracks}
-    assert frames == {0: list(range(20)), 1: list(range(10)) + list(range(15, 20)),
+    assert frames == {0: list(range(20)), 1: list(range(10)) + list(range(14, 20)),
                       2: list(range(20, 30)), 3: list(range(20, 30))}
     by_id = {t.id: t for t in tracks}
     np.testing.assert_allclose(by_id[0].box, np.tile(A, (20, 1)))
     np.testing.assert_allclose(by_id[3].box, np.tile(B, (10, 1)))
-    assert by_id[1].detected.tolist() == [True] + [False] * 9 + [True] + [False] * 4
+    assert by_id[1].detected.tolist() == [True] + [False] * 9 + [True] + [False] * 5
     assert np.all(by_id[2].coefficients == 0.25) and np.isfinite(by_id[2].rotation).all()
+
+
+def test_detector_box_of_a_lost_neighbour_is_not_taken_for_the_tracked_face():
+    # A tracked; its neighbour N (right of A, overlapping it a little) lost. The detector's box for N has its
+    # centre just inside A's box but overlaps N's last box more: not covered, and claiming it revives N
+    a = TrackAssociator()
+    n = np.array([180.0, 140.0, 260.0, 220.0])
+    a.step(0, detections=[A, n])
+    a.step(1, followed={0: A, 1: None})                       # N lost: dormant
+    a.start(2)
+    a.follow(0, A)
+    det = np.array([150.0, 130.0, 250.0, 230.0])               # centre (200, 180) inside A = (100..200)
+    assert box_iou(det, n) > box_iou(det, A)
+    assert a.covered(det) is None and a.revivable(det) == 1
+    assert a.claim(det) == (1, False)
+    # a box nearer the tracked face than the lost one stays covered
+    a2 = TrackAssociator()
+    a2.step(0, detections=[A, n])
+    a2.step(1, followed={0: A, 1: None})
+    a2.start(2)
+    a2.follow(0, A)
+    assert a2.covered(A + 5) == 0
+
+
+def _tracker(world, **options):
+    return FaceTracker(FakeEstimator(), TrackerOptions(**options), detector=world.detect, landmarker=world.landmarks)
+
+
+def _drive(tracker, world, cuts=()):
+    image = np.zeros((360, 640, 3), np.uint8)
+    for i in range(len(world.script)):
+        world.frame = i
+        tracker.update(i, image, cut=i in cuts)
+    return tracker.finish()
+
+
+def test_fragments_are_left_out_unless_they_fill_their_shot():
+    # C shows at frames 15-16 of a 20-frame shot (found at the scheduled run 15): a 2-frame fragment, left
+    # out and reported; D fills the whole 3-frame shot 20-22: kept
+    C, D = box(300, 200, 60), box(250, 50)
+    script = [[A]] * 15 + [[A, C]] * 2 + [[A]] * 3 + [[D]] * 3
+    world = World(script)
+    tracker = _tracker(world)
+    tracks = _drive(tracker, world, cuts=(20,))
+    assert {t.id: len(t.frames) for t in tracks} == {0: 20, 2: 3}
+    assert tracker.stats.dropped == [(1, 2)]
+    # with the rule off, the fragment stays
+    world = World(script)
+    tracks = _drive(_tracker(world, min_track_frames=1), world, cuts=(20,))
+    assert sorted(len(t.frames) for t in tracks) == [2, 3, 20]
+
+
+class ProfileWorld(World):
+    """A near-profile face: the detector's eye keypoints give a 35° roll, and the landmark model confirms
+    the face only in crops within 5° of upright (as hamilton's audience shot measured)."""
+
+    def detect(self, image):
+        out = super().detect(image)
+        for d in out:
+            d.keypoints[1, 1] = d.keypoints[0, 1] + np.tan(np.radians(35)) * (d.keypoints[1, 0] - d.keypoints[0, 0])
+        return out
+
+    def landmarks(self, image, roi):
+        if abs(roi.angle) > np.radians(5):
+            return LandmarkResult(np.zeros((478, 3), np.float32), 0.02)
+        return super().landmarks(image, roi)
+
+
+def test_near_profile_face_is_confirmed_in_an_upright_crop():
+    world = ProfileWorld([[A]] * 10)
+    tracks = _drive(_tracker(world), world)
+    assert [len(t.frames) for t in tracks] == [10]
+    # without the upright crops (the keypoints' roll and its ±15° neighbours only) it is never confirmed
+    from mimic.addon.tracking import roi as roi_mod
+    saved = roi_mod.upright
+    roi_mod.upright = lambda box: []
+    try:
+        world = ProfileWorld([[A]] * 10)
+        assert _drive(_tracker(world), world) == []
+    finally:
+        roi_mod.upright = saved
+
+
+class CollapsingWorld(World):
+    """From frame 5 on the landmark model, cropping a tracked face, returns a fit 30 % smaller than the face
+    (a profile's landmarks shrinking onto an ear); crops straight from the detector still fit the face."""
+
+    def landmarks(self, image, roi):
+        res = super().landmarks(image, roi)
+        if self.frame >= 5 and self.frame not in self.detected_frames:
+            b = self.script[self.frame][0]
+            c, h = (b[:2] + b[2:]) / 2, (b[2:] - b[:2]) * 0.35
+            res = LandmarkResult(face_landmarks(np.r_[c - h, c + h]), 0.95)
+        return res
+
+    def detect(self, image):
+        self.detected_frames.add(self.frame)
+        return super().detect(image)
+
+
+def test_a_tracked_face_never_shrinks_or_grows_by_more_than_the_scale_step_a_frame():
+    world = CollapsingWorld([[A]] * 12)
+    world.detected_frames = set()
+    tracks = _drive(_tracker(world), world)
+    sides = np.concatenate([np.maximum(t.box[:, 2] - t.box[:, 0], t.box[:, 3] - t.box[:, 1]) for t in tracks])
+    assert np.all(np.abs(sides - 100.0) <= 1e-3)          # every kept row is the face, never the collapsed fit
+    # without the check the collapsed fit is taken as the face
+    world = CollapsingWorld([[A]] * 12)
+    world.detected_frames = set()
+    tracks = _drive(_tracker(world, max_scale_step=10.0), world)
+    assert np.any(np.concatenate([t.box[:, 2] - t.box[:, 0] for t in tracks]) < 80)
