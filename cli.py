@@ -5,10 +5,12 @@ Commands:
   people    TRACKS.json [--merge P1 P3 | --split P2 --tracks 4,7 | --compute] [--sheet OUT.png]  list / edit the people
   retarget  --blend IN.blend (--video V | --tracks T) --target OBJ ... --out OUT.blend [--report R.json]
   character prepare|train|landmarks --blend B --target OBJ ...  per-character set-up of --method exprgen
+  character posmap --blend B --target OBJ [--size 128] --out MAP.npz  the UV position map (issue 10) and its round trip
   bench   per-stage timings and end-to-end frames/s on the shared clips (writes docs/benchmarks.md)
   bench-accuracy  estimator accuracy (mimic vs mediapipe) on the val renders and real clips (docs/benchmarks.md)
   bench-batch  [--minutes 30] [--shots 50]  long / 4K clips and a batch: memory, fps, 1 vs 2 jobs (docs/benchmarks.md)
   bench-visibility  [--tracks T.json]  hidden eye / mouth side on the hamilton clip: before / after (docs/benchmarks.md)
+  bench-faces  [--no-cost]  many faces on the hamilton clip: tracks, people, audience shot, cost per extra face (docs/benchmarks.md)
   build   [--out dist/] [--no-split]  the installable extension zips, one per platform (after setup.sh)
   fuzz    [--out DIR] [--jobs N] [--report F.json]  the bad-input corpus: every case must exit 0 or 2 (addon/dev/fuzz.py)
   batch   SHOTLIST [--jobs N] [--resume] [--report R.json] [--dry-run]  every row of a shot list (docs/batch.md)
@@ -85,7 +87,7 @@ def method_options(args, core) -> dict:
 
 
 def add_character_parser(sub, core) -> None:
-    """``character prepare | train | landmarks``: a learned method's per-character set-up, headless."""
+    """``character prepare | train | landmarks | posmap``: a learned method's per-character set-up, headless."""
     c = sub.add_parser("character", help="prepare a character for --method exprgen: landmarks, pose library, model",
                        description="Per-character set-up of the learned retargeting methods (exprgen, cmlp): find "
                                    "its landmark vertices, build its pose library, train its ExprGen model. Results "
@@ -136,6 +138,17 @@ def add_character_parser(sub, core) -> None:
                                      "pass it back with --landmarks OBJECT=FILE.json.")
     common(lm, cache=False)
     lm.add_argument("--out", required=True, metavar="FILE.json", help="landmark file to write")
+    pm = csub.add_parser("posmap", help="write the character's UV position map (--method cyclegan) and its round-trip error",
+                         description="Lay out --target's mesh as a UV position map (RGB = the surface's xyz relative to "
+                                     "the neutral, in a frame scaled by the bounding-box diagonal; docs/position-maps.md), "
+                                     "write the map of the mesh as it stands to --out (.npz, with what decodes it) and "
+                                     "print the round-trip error (mesh -> map -> mesh) over that shape and each shape "
+                                     "key at full strength as the last line.")
+    common(pm, cache=False)
+    pm.add_argument("--size", type=int, default=128, metavar="PX", help="map size in pixels, 64-256 (default 128)")
+    pm.add_argument("--values", choices=["displacement", "position"], default="displacement",
+                    help="what a texel holds: the displacement from the neutral (default) or the position")
+    pm.add_argument("--out", required=True, metavar="MAP.npz", help="position-map file to write")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -293,6 +306,16 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clip")
     v.add_argument("--tracks", default=None, help="TRACKS.json of the clip from 'track' (skips tracking)")
     v.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
+
+    fb = sub.add_parser("bench-faces", help="many faces on the hamilton clip: tracks, people, the audience shot, cost "
+                                            "per extra face vs one face and vs MediaPipe (docs/benchmarks.md)",
+                        description="Track short_hamilton_clip.mp4 and measure issue 11's gates: fragments, the "
+                                    "performer as one person, people on the audience shot, the hidden eye, and the "
+                                    "cost of each extra face beside a one-face run and MediaPipe's Face Landmarker "
+                                    "(addon/dev/bench_faces.py); write docs/benchmarks.md.")
+    fb.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clip")
+    fb.add_argument("--no-cost", action="store_true", help="skip the cost runs (tracks and people only)")
+    fb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
     add_character_parser(sub, core)
 
@@ -927,10 +950,59 @@ def _character_library(mimic, args, obj):
     return library, path, seconds, cached
 
 
+def _character_posmap(args) -> int:
+    """``character posmap``: the map of --target as it stands, and the round trip over its shapes."""
+    import time
+
+    import numpy as np
+
+    from mimic.addon.errors import InputError
+    from mimic.addon.io import atomic
+    from mimic.addon.methods.cyclegan import posmap
+    out = Path(args.out)
+    if out.suffix.lower() != ".npz":
+        raise InputError(f"--out must be a .npz position-map file, got {out}")
+    size = posmap.check_size(args.size)
+    _check_writable(out)
+    t0 = time.perf_counter()
+    with _BlenderLogToStderr():
+        bpy, obj = _open_character(args)
+        from mimic.operators import posmap_io
+        mesh = posmap_io.neutral_arrays(obj)
+        current = posmap_io.positions(obj)
+        names, poses = posmap_io.shape_key_poses(obj)
+    if len(current) != len(mesh.positions):
+        raise InputError(f"'{obj.name}': the evaluated mesh changes its vertex count with its shape keys")
+    # a displacement map's layout is fitted to the shape keys (texels where the mesh moves); a
+    # position map's gives every part of the surface the same density
+    fit = poses if len(poses) and args.values == "displacement" else None
+    codec = posmap.PositionMap(mesh, size, values=args.values, poses=fit)
+    pmap = codec.encode(current)
+    with _writing(out), atomic.atomic_path(out) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **codec.arrays(pmap), pose_names=np.array(names, dtype=str))
+    shapes = [current, *poses]
+    errors = np.stack([codec.vertex_errors(p) for p in shapes])
+    rep = codec.report()
+    if not args.quiet:
+        print(f"layout: {rep['layout']}, {rep['islands']} UV islands, {rep['charts']} charts, "
+              f"{rep['coverage'] * 100:.0f}% of the texels inside the mesh")
+        for note in rep["notes"]:
+            print(f"  {note}")
+        worst = int(errors.max(axis=1).argmax())
+        label = "the mesh as it stands" if worst == 0 else f"shape key '{names[worst - 1]}'"
+        print(f"wrote {out} ({size}x{size}, {args.values}; {time.perf_counter() - t0:.1f} s)")
+        print(f"round trip over the mesh as it stands and {len(names)} shape keys at full strength; worst: {label}")
+    print(f"max {errors.max() * 100:.3f}% mean {errors.mean() * 100:.4f}% of the bounding-box diagonal")
+    return 0
+
+
 def cmd_character(mimic, args) -> int:
     import json
     import time
 
+    if args.character_command == "posmap":
+        return _character_posmap(args)
     if args.character_command == "landmarks":
         from mimic.addon.methods.exprgen import library as lib
         from mimic.operators import landmarks as lm
@@ -1042,6 +1114,10 @@ def cmd_bench_visibility(mimic, args) -> int:
     return _dev("bench_visibility").main(args)
 
 
+def cmd_bench_faces(mimic, args) -> int:
+    return _dev("bench_faces").main(args)
+
+
 def cmd_farm(mimic, args) -> int:
     from mimic.addon.batch import farm
     _check_writable(Path(args.out))
@@ -1074,12 +1150,12 @@ def main(argv: list[str] | None = None) -> int:
     atomic.install_signal_cleanup()    # SIGTERM: temporary files removed, "error: interrupted", exit 2
 
     try:
-        if args.command in ("bench", "bench-accuracy", "bench-exprgen", "bench-batch", "bench-visibility"):    # before minutes of measuring
+        if args.command in ("bench", "bench-accuracy", "bench-exprgen", "bench-batch", "bench-visibility", "bench-faces"):    # before minutes of measuring
             _check_writable(Path(args.write))
         elif args.command == "build":
             _check_writable_dir(Path(args.out))
         return {"track": cmd_track, "people": cmd_people, "retarget": cmd_retarget, "bench": cmd_bench, "bench-accuracy": cmd_bench_accuracy,
-                "bench-exprgen": cmd_bench_exprgen, "bench-batch": cmd_bench_batch, "bench-visibility": cmd_bench_visibility, "character": cmd_character,
+                "bench-exprgen": cmd_bench_exprgen, "bench-batch": cmd_bench_batch, "bench-visibility": cmd_bench_visibility, "bench-faces": cmd_bench_faces, "character": cmd_character,
                 "batch": cmd_batch,
                 "farm": cmd_farm,
                 "build": cmd_build, "fuzz": cmd_fuzz}[args.command](mimic, args)

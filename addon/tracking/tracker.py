@@ -26,7 +26,7 @@ from . import pose as pose_mod
 from . import roi as roi_mod
 from ..channels import ARKIT_52
 from .association import TrackAssociator
-from .detection import FULL_RANGE, SHORT_RANGE, Detection, FaceDetector, weighted_nms
+from .detection import FULL_RANGE, SHORT_RANGE, Detection, FaceDetector, box_iou, weighted_nms
 from .estimators import Estimator, FaceObservation
 from .landmarker import FaceLandmarker, LandmarkResult
 from ..io.tracks import N_LANDMARKS, Track
@@ -40,6 +40,7 @@ class TrackerOptions:
     min_face_px: float = 24.0        # ignore faces smaller than this (landmark box side)
     max_gap: int = 15                # frames a lost face may be missing and keep its id
     dormant_interval: int = 2        # frames between detector runs while a face of the shot is lost
+    retry_interval: int = 8          # frames before a detector box that failed every crop gets them all again
     revive_iou: float = 0.3
     duplicate_iou: float = 0.5
     full_range: bool = True          # also run the full-range detector (small / distant faces)
@@ -206,6 +207,7 @@ class FaceTracker:
         # identity chips of ``casting.Collector``; None: nobody
         self.observer = None
         self._shot_starts: list[int] = []   # first frame of each shot seen
+        self._failed: list = []             # (detector box, frame) whose every crop failed (this shot)
         self._last_frame = -1
 
     @property
@@ -224,6 +226,12 @@ class FaceTracker:
             self.observer.end(track_id)
         if live.buffer.n:
             self.finished.append(live.buffer.freeze(live.id))
+
+    def _failed_recently(self, box: np.ndarray, index: int) -> bool:
+        """Whether a detector box overlapping ``box`` (IoU > 0.5) failed every crop within ``retry_interval``
+        frames of this shot (older failures are forgotten)."""
+        self._failed = [(b, f) for b, f in self._failed if index - f < self.opt.retry_interval]
+        return any(box_iou(box, b) > 0.5 for b, _ in self._failed)
 
     def fragment(self, track: Track) -> bool:
         """Whether ``track`` is shorter than ``min_track_frames`` and does not fill its whole shot (a face
@@ -302,6 +310,7 @@ class FaceTracker:
         assoc = self.assoc
         if cut or not self._shot_starts:
             self._shot_starts.append(index)
+            self._failed = []
         self._last_frame = index
         for tid in assoc.start(index, cut):   # a cut ends every track; dormant ones missing too long end
             self._end(tid)
@@ -338,10 +347,17 @@ class FaceTracker:
                 lost = assoc.revivable(det.box)
                 if revive_only and lost is None:
                     continue
-                # a lost face is tried first in the crop that last confirmed it
-                fit = self._fit(image, roi_mod.from_detection(det.box, det.keypoints), extra=roi_mod.upright(det.box),
+                # a lost face is tried first in the crop that last confirmed it; any other box whose every crop
+                # failed a few frames ago (a hand, the back of a head, a profile past the landmark model) gets
+                # two crops, not thirteen, until ``retry_interval`` frames have passed
+                recent = lost is None and self._failed_recently(det.box, index)
+                upright = roi_mod.upright(det.box)
+                fit = self._fit(image, roi_mod.from_detection(det.box, det.keypoints), search=not recent,
+                                extra=upright[:1] if recent else upright,
                                 first=[self.live[lost].roi] if lost is not None else ())
                 if fit is None:
+                    if not recent:
+                        self._failed.append((np.asarray(det.box, np.float64), index))
                     continue
                 # a second pass from the first landmarks gives the crop tracked frames will see
                 second = self._fit(image, roi_mod.from_landmarks(fit[0].landmarks), search=False)

@@ -340,3 +340,40 @@ def test_a_tracked_face_never_shrinks_or_grows_by_more_than_the_scale_step_a_fra
     world.detected_frames = set()
     tracks = _drive(_tracker(world, max_scale_step=10.0), world)
     assert np.any(np.concatenate([t.box[:, 2] - t.box[:, 0] for t in tracks]) < 80)
+
+
+class GhostWorld(World):
+    """A steady face A, and a detector box G (a hand, the back of a head) that no crop ever confirms."""
+
+    G = box(400, 200)
+
+    def __init__(self, n):
+        super().__init__([[A]] * n)
+        self.tries = {}
+
+    def detect(self, image):
+        out = super().detect(image)
+        eyes_y = self.G[1] + 40
+        kps = np.array([[self.G[0] + 30, eyes_y], [self.G[2] - 30, eyes_y], [0, 0], [0, 0], [0, 0], [0, 0]], float)
+        return out + [Detection(self.G.copy(), kps, 0.8)]
+
+    def landmarks(self, image, roi):
+        if self.G[0] <= roi.cx <= self.G[2] and self.G[1] <= roi.cy <= self.G[3]:
+            self.tries[self.frame] = self.tries.get(self.frame, 0) + 1
+        return super().landmarks(image, roi)
+
+
+def test_a_box_that_failed_every_crop_gets_two_crops_until_the_retry_interval():
+    world = GhostWorld(40)
+    tracker = _tracker(world, redetect_interval=5, retry_interval=12)
+    tracks = _drive(tracker, world)
+    assert [len(t.frames) for t in tracks] == [40]
+    # detector runs at 0, 5, 10, ...: the full search (keypoint crop, 6 neighbours, 6 upright crops) at 0, then
+    # two crops at 5 and 10, the full search again at 15 (12 frames after the failure), ...
+    full = 1 + len(roi_variants()) + 6
+    assert world.tries == {0: full, 5: 2, 10: 2, 15: full, 20: 2, 25: 2, 30: full, 35: 2}
+
+
+def roi_variants():
+    from mimic.addon.tracking import roi as roi_mod
+    return roi_mod.variants(roi_mod.Roi(0, 0, 1, 0))

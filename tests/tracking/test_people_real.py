@@ -1,7 +1,7 @@
 """People on the shared hamilton clip (issue 11's identity gates), from the session's cached tracks
 (tests/conftest.py ``hamilton_tracks``: ``track_video`` groups the tracks into people).
 
-Measured (this machine, the tracker of this commit: 12 tracks): 10 people; the performer is P1 = tracks 0
+Measured (this machine, the tracker of an earlier commit: 12 tracks): 10 people; the performer is P1 = tracks 0
 (shot 0-19, far, 50 px), 6 (82-119) and 7 (120-210), 149 of 275 frames; his close-ups join first (average
 distance 0.480), then his far shot at 0.538 (threshold 0.55: a thin margin). The closest pair of different
 people among tracks with reliable embeddings is 0.706 apart (his far shot and the woman of track 10). Tracks with no reliable frame (the dark
@@ -68,3 +68,21 @@ def test_embeddings_are_few_per_track(hamilton_tracks):
     for t, v in online.items():
         for a, b in zip(sorted(v, key=lambda s: s.frame), offline[t]):
             np.testing.assert_allclose(a.embedding, b.embedding, atol=1e-5)
+
+
+def test_the_crowd_is_tracked_whole(hamilton_tracks):
+    """Issue 11's track gates on the real clip, as ``cli.py bench-faces`` measures them: no fragment under 5
+    frames outside a shot that short, and >= 3 people of the audience shot (211-274) tracked on >= 80 % of its
+    frames (measured: 64, 58, 52 and 34 of 64; before the upright crops and the lost-face detector runs 53, 49, 12)."""
+    from mimic.addon.dev import bench_faces
+    t = bench_faces.measure_tracks(hamilton_tracks)
+    print("\n" + "\n".join(f"{a['who']}: tracks {a['tracks']} {a['frames']} frames" for a in t["audience"]))
+    assert t["fragments"] == []
+    assert t["audience_ok"], t["audience"]
+    # each of those people is one track, not pieces
+    assert all(len(a["tracks"]) == 1 for a in t["audience"] if a["fraction"] >= bench_faces.AUDIENCE_FRACTION)
+    # their landmark boxes stay face-sized: no fit collapsed onto an ear (largest frame-to-frame size change 12 %)
+    for tr in hamilton_tracks.tracks:
+        side = np.maximum(tr.box[:, 2] - tr.box[:, 0], tr.box[:, 3] - tr.box[:, 1])
+        step = np.abs(np.diff(side) / side[:-1])[(np.diff(tr.frames) == 1) & ~tr.detected[1:]]
+        assert step.size == 0 or step.max() <= 0.12 + 1e-6, (tr.id, step.max())
