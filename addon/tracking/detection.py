@@ -25,7 +25,9 @@ class DetectorSpec:
 
 
 SHORT_RANGE = DetectorSpec("face_detector", 128, (8, 16), (2, 6))
-FULL_RANGE = DetectorSpec("face_detection_full_range_sparse", 192, (4,), (1,), min_score=0.5)
+# 0.4, not 0.5: a box only becomes a face once the landmark model confirms it (hamilton's audience shot: a small
+# face at the back scored 0.45 and was found 6 frames late at 0.5)
+FULL_RANGE = DetectorSpec("face_detection_full_range_sparse", 192, (4,), (1,), min_score=0.4)
 
 
 @dataclass

@@ -38,7 +38,10 @@ look channels are copied by direction, not by name: looking to the subject's lef
 on the left eye and ``eyeLookInRight`` on the right eye (ARKit), so ``eyeLookInRight`` takes
 ``eyeLookOutLeft`` and ``eyeLookOutRight`` takes ``eyeLookInLeft``; up / down and the gaze angles
 (``rightEyeYaw`` ... , the same convention for both eyes) are copied as they are. A channel the source
-does not produce (NaN) stays NaN.
+does not produce (NaN) stays NaN. The weight counts squared because what the model reads on a half-hidden
+eye (the weight near 0.5 while the head turns past 45 degrees) is nearly as unreliable as on a hidden one:
+blending by ``w`` itself, hamilton's woman at yaw -45 to -48 degrees blinked 0.17 apart on those frames, by
+``w²`` 0.066 (``cli.py bench-visibility`` measures it on every turned-head track).
 """
 from __future__ import annotations
 

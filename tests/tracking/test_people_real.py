@@ -73,7 +73,7 @@ def test_embeddings_are_few_per_track(hamilton_tracks):
 def test_the_crowd_is_tracked_whole(hamilton_tracks):
     """Issue 11's track gates on the real clip, as ``cli.py bench-faces`` measures them: no fragment under 5
     frames outside a shot that short, and >= 3 people of the audience shot (211-274) tracked on >= 80 % of its
-    frames (measured: 64, 58, 52 and 34 of 64; before the upright crops and the lost-face detector runs 53, 49, 12)."""
+    frames (measured: 64, 64, 53 and 42 of 64; before the upright crops and the lost-face detector runs 53, 49, 12)."""
     from mimic.addon.dev import bench_faces
     t = bench_faces.measure_tracks(hamilton_tracks)
     print("\n" + "\n".join(f"{a['who']}: tracks {a['tracks']} {a['frames']} frames" for a in t["audience"]))
