@@ -10,6 +10,7 @@ Commands:
   bench-accuracy  estimator accuracy (mimic vs mediapipe) on the val renders and real clips (docs/benchmarks.md)
   bench-batch  [--minutes 30] [--shots 50]  long / 4K clips and a batch: memory, fps, 1 vs 2 jobs (docs/benchmarks.md)
   bench-visibility  [--tracks T.json]  hidden eye / mouth side on the hamilton clip: before / after (docs/benchmarks.md)
+  bench-posmap  [--size 128]  position-map round trip on every shared character (issue 10; docs/benchmarks.md)
   bench-faces  [--no-cost]  many faces on the hamilton clip: tracks, people, audience shot, cost per extra face (docs/benchmarks.md)
   build   [--out dist/] [--no-split]  the installable extension zips, one per platform (after setup.sh)
   fuzz    [--out DIR] [--jobs N] [--report F.json]  the bad-input corpus: every case must exit 0 or 2 (addon/dev/fuzz.py)
@@ -316,6 +317,19 @@ def build_parser() -> argparse.ArgumentParser:
     fb.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clip")
     fb.add_argument("--no-cost", action="store_true", help="skip the cost runs (tracks and people only)")
     fb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
+
+    pmb = sub.add_parser("bench-posmap", help="position-map round trip on every shared character (issue 10; "
+                                             "docs/benchmarks.md)",
+                         description="Every shared character's mesh -> UV position map -> mesh: the round-trip error "
+                                     "over the neutral and each shape key at full strength, layout and timings "
+                                     "(addon/dev/bench_posmap.py); writes docs/benchmarks.md.")
+    pmb.add_argument("--characters", default=str(HERE.parent / "shared" / "data" / "characters"),
+                     help="folder with the character .blend files and characters.json")
+    pmb.add_argument("--size", type=int, default=128, help="map size in pixels (default 128, the gate's)")
+    pmb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
+    pmb.add_argument("--picture", default="koala", metavar="CHARACTER",
+                     help="render this character's maps to --picture-out (default koala; '' for none)")
+    pmb.add_argument("--picture-out", default=str(HERE / "docs" / "img" / "posmap_koala.png"), metavar="PNG")
 
     add_character_parser(sub, core)
 
@@ -1114,6 +1128,12 @@ def cmd_bench_visibility(mimic, args) -> int:
     return _dev("bench_visibility").main(args)
 
 
+def cmd_bench_posmap(mimic, args) -> int:
+    from mimic.addon.methods.cyclegan.posmap import check_size
+    check_size(args.size)
+    return _dev("bench_posmap").main(args)
+
+
 def cmd_bench_faces(mimic, args) -> int:
     return _dev("bench_faces").main(args)
 
@@ -1150,12 +1170,12 @@ def main(argv: list[str] | None = None) -> int:
     atomic.install_signal_cleanup()    # SIGTERM: temporary files removed, "error: interrupted", exit 2
 
     try:
-        if args.command in ("bench", "bench-accuracy", "bench-exprgen", "bench-batch", "bench-visibility", "bench-faces"):    # before minutes of measuring
+        if args.command in ("bench", "bench-accuracy", "bench-exprgen", "bench-batch", "bench-visibility", "bench-faces", "bench-posmap"):    # before minutes of measuring
             _check_writable(Path(args.write))
         elif args.command == "build":
             _check_writable_dir(Path(args.out))
         return {"track": cmd_track, "people": cmd_people, "retarget": cmd_retarget, "bench": cmd_bench, "bench-accuracy": cmd_bench_accuracy,
-                "bench-exprgen": cmd_bench_exprgen, "bench-batch": cmd_bench_batch, "bench-visibility": cmd_bench_visibility, "bench-faces": cmd_bench_faces, "character": cmd_character,
+                "bench-exprgen": cmd_bench_exprgen, "bench-batch": cmd_bench_batch, "bench-visibility": cmd_bench_visibility, "bench-posmap": cmd_bench_posmap, "bench-faces": cmd_bench_faces, "character": cmd_character,
                 "batch": cmd_batch,
                 "farm": cmd_farm,
                 "build": cmd_build, "fuzz": cmd_fuzz}[args.command](mimic, args)

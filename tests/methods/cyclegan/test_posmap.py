@@ -1,0 +1,222 @@
+"""Position maps (addon/methods/cyclegan/posmap.py) on synthetic meshes: exact sampling both ways,
+seams, mirrored overlapping islands, slits narrower than a texel, meshes without UVs, the file format."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mimic.addon.errors import InputError
+from mimic.addon.methods.cyclegan import posmap as P
+
+
+def grid(nx: int, ny: int, uv_box=(0.1, 0.1, 0.9, 0.9), z=None):
+    """A flat nx × ny vertex grid in the unit square (x, y; z = ``z(x, y)`` or 0), one UV island
+    filling ``uv_box``, two triangles per cell, corners = one per triangle corner."""
+    xs, ys = np.meshgrid(np.linspace(0, 1, nx), np.linspace(0, 1, ny))
+    pos = np.stack([xs.ravel(), ys.ravel(), np.zeros(xs.size) if z is None else z(xs.ravel(), ys.ravel())], 1)
+    idx = np.arange(nx * ny).reshape(ny, nx)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    tri_v = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    u0, v0, u1, v1 = uv_box
+    uv = np.stack([u0 + (u1 - u0) * pos[:, 0], v0 + (v1 - v0) * pos[:, 1]], 1)
+    return pos, tri_v, uv
+
+
+def as_mesh(pos, tri_v, vertex_uv=None, corner_uv=None):
+    corners = tri_v.reshape(-1)
+    uv = corner_uv if corner_uv is not None else (None if vertex_uv is None else vertex_uv[corners])
+    return P.MeshArrays(pos, corners, np.arange(len(corners)).reshape(-1, 3), uv)
+
+
+def test_affine_field_comes_back_exactly_and_bilinear_weights_matter():
+    """Barycentric sampling and bilinear lookup both reproduce an affine field exactly; a lookup
+    with its weights swapped (fx <-> fy) would not."""
+    pos, tri_v, uv = grid(13, 9)
+    mesh = as_mesh(pos, tri_v, uv)
+    layout = P.make_layout(mesh, 64)
+    assert layout.kind == "uv", layout.notes                       # one island well inside [0, 1]
+    pm = P.PositionMap(mesh, 64, layout=layout)
+    A = np.array([[0.02, -0.05, 0.0], [0.04, 0.01, 0.0], [0.03, 0.06, 0.0]])
+    pose = pos + pos @ A.T + np.array([0.01, -0.02, 0.03])
+    worst, mean = pm.round_trip_error(pose)
+    assert worst < 1e-6 and mean < 1e-6
+    # the same lookups with the bilinear weights transposed: clearly wrong
+    s = pm.size
+    xy = P.uv_to_pixel(uv, s)
+    x0, y0 = np.floor(xy[:, 0]).astype(int), np.floor(xy[:, 1]).astype(int)
+    fx, fy = xy[:, 0] - x0, xy[:, 1] - y0
+    m = pm.encode(pose)
+    good = ((1 - fx) * (1 - fy))[:, None] * m[y0, x0] + (fx * (1 - fy))[:, None] * m[y0, x0 + 1] + \
+        ((1 - fx) * fy)[:, None] * m[y0 + 1, x0] + (fx * fy)[:, None] * m[y0 + 1, x0 + 1]
+    bad = ((1 - fy) * (1 - fx))[:, None] * m[y0, x0] + (fy * (1 - fx))[:, None] * m[y0, x0 + 1] + \
+        ((1 - fy) * fx)[:, None] * m[y0 + 1, x0] + (fy * fx)[:, None] * m[y0 + 1, x0 + 1]
+    truth = pm.normalise(pose)
+    assert np.abs(good - truth).max() < 1e-6
+    assert np.abs(bad - truth).max() > 1e-3
+
+
+def test_neutral_map_is_zero_and_position_values_are_centred():
+    pos, tri_v, uv = grid(9, 9, z=lambda x, y: 0.2 * np.sin(3 * x) * y)
+    mesh = as_mesh(pos, tri_v, uv)
+    pm = P.PositionMap(mesh, 64)
+    assert pm.values == "displacement"
+    assert np.abs(pm.encode(pos)).max() == 0.0
+    assert pm.round_trip_error() == (0.0, 0.0)
+    pp = P.PositionMap(mesh, 64, values="position")
+    m = pp.encode(pos)
+    assert np.abs(m[pp.mask]).max() <= 0.5 + 1e-6          # within half the diagonal of the centre
+    worst, mean = pp.round_trip_error()
+    assert worst < 0.01 and mean < 0.002
+
+
+def cylinder(n_around=24, n_up=10, seam=True):
+    """A cylinder (radius 0.5, height 1) whose UV wraps around once: the seam column's vertices
+    have two UVs (u = 0 and u = 1)."""
+    ang = np.linspace(0, 2 * np.pi, n_around, endpoint=False)
+    h = np.linspace(0, 1, n_up)
+    A, H = np.meshgrid(ang, h)
+    pos = np.stack([0.5 * np.cos(A).ravel(), 0.5 * np.sin(A).ravel(), H.ravel()], 1)
+    idx = np.arange(n_around * n_up).reshape(n_up, n_around)
+    tris, cuv = [], []
+    for j in range(n_up - 1):
+        for i in range(n_around):
+            i2 = (i + 1) % n_around
+            u_a, u_b = i / n_around, (i + 1) / n_around         # the last column ends at u = 1: a seam
+            v_a, v_b = j / (n_up - 1), (j + 1) / (n_up - 1)
+            q = [(idx[j, i], u_a, v_a), (idx[j, i2], u_b, v_a), (idx[j + 1, i2], u_b, v_b), (idx[j + 1, i], u_a, v_b)]
+            for t in ((0, 1, 2), (0, 2, 3)):
+                tris.append([q[k][0] for k in t])
+                cuv.extend([(0.05 + 0.9 * q[k][1], 0.05 + 0.9 * q[k][2]) for k in t])
+    tri_v = np.array(tris)
+    return pos, tri_v, np.array(cuv)
+
+
+def test_seam_vertices_are_read_from_their_own_corners():
+    pos, tri_v, cuv = cylinder()
+    mesh = as_mesh(pos, tri_v, corner_uv=cuv)
+    pm = P.PositionMap(mesh, 64)
+    assert pm.seam_vertices == 10                               # the column at u = 0 and u = 1
+    pose = pos.copy()
+    pose[:, 2] += 0.05 * pos[:, 0]                              # a smooth tilt, also across the seam
+    worst, mean = pm.round_trip_error(pose)
+    assert worst < 0.005 and mean < 0.001
+
+
+def mirrored_halves():
+    """Two flat halves (x < 0 and x > 0) whose UVs are mirror images sharing one UV area, as in a
+    stylised character's symmetric face."""
+    pos_r, tri_r, uv_r = grid(9, 9, uv_box=(0.2, 0.2, 0.8, 0.8))
+    pos_r = pos_r * np.array([0.5, 1, 1]) + np.array([0.02, 0, 0])
+    pos_l = pos_r * np.array([-1, 1, 1])
+    pos = np.concatenate([pos_r, pos_l])
+    tri_v = np.concatenate([tri_r, tri_r[:, ::-1] + len(pos_r)])
+    uv = np.concatenate([uv_r, uv_r])
+    return pos, tri_v, uv, len(pos_r)
+
+
+def test_overlapping_mirrored_islands_are_repacked_and_never_mixed():
+    pos, tri_v, uv, half = mirrored_halves()
+    mesh = as_mesh(pos, tri_v, uv)
+    pose = pos.copy()
+    pose[half:, 2] += 0.08                                      # only the left half moves
+    layout = P.make_layout(mesh, 64)
+    assert layout.kind == "uv-repacked" and layout.overlapping_pairs == 1, layout.notes
+    pm = P.PositionMap(mesh, 64, layout=layout)
+    worst, mean = pm.round_trip_error(pose)
+    assert worst < 1e-6
+    # the UV layer as it is: both halves on the same texels, each vertex reads a mix
+    as_is = P.PositionMap(mesh, 64, layout=P.make_layout(mesh, 64, repack=False))
+    assert as_is.round_trip_error(pose)[0] > 0.02
+
+
+def test_a_slit_narrower_than_a_texel_does_not_leak():
+    """Upper and lower lips: one grid cut along its middle row (the cut's two copies 0.2 texel
+    apart in UV); the lower lip moves. A lookup mixing the sides would be off by up to the motion."""
+    nx, ny = 25, 11
+    pos, tri_v, uv = grid(nx, ny, uv_box=(0.1, 0.3, 0.9, 0.6))
+    mid = ny // 2
+    cut = [mid * nx + i for i in range(2, nx - 2)]              # the slit, closed at both ends
+    extra = {v: len(pos) + k for k, v in enumerate(cut)}
+    pos = np.concatenate([pos, pos[cut]])
+    uv = np.concatenate([uv, uv[cut]])
+    uv[cut, 1] += 0.1 / 64                                      # upper copy 0.1 texel up
+    uv[list(extra.values()), 1] -= 0.1 / 64                     # lower copy 0.1 texel down
+    tri_v = tri_v.copy()
+    centroid_y = pos[tri_v, 1].mean(axis=1)
+    low = centroid_y < pos[mid * nx, 1]
+    for v, w in extra.items():                                  # lower triangles use the lower copies
+        tri_v[low & (tri_v == v).any(axis=1)] = np.where(tri_v[low & (tri_v == v).any(axis=1)] == v, w,
+                                                         tri_v[low & (tri_v == v).any(axis=1)])
+    mesh = as_mesh(pos, tri_v, uv)
+    pose = pos.copy()
+    lower = np.zeros(len(pos), bool)
+    lower[np.unique(tri_v[low])] = True
+    lower[cut] = False
+    drop = np.where(lower, np.clip((pos[mid * nx, 1] - pos[:, 1]) * 4 + 0.5, 0, 1), 0.0)
+    pose[:, 2] -= 0.1 * drop                                    # the jaw opens below the slit
+    pm = P.PositionMap(mesh, 64, layout=P.make_layout(mesh, 64, repack=False))
+    err = pm.vertex_errors(pose)
+    assert err[cut].max() < 0.003, err[cut].max()               # the upper lip stays where it is
+    assert err[list(extra.values())].max() < 0.01
+
+
+def sphere(n=16):
+    """A UV sphere without a UV layer (as a mesh from a scan or an export without UVs)."""
+    th = np.linspace(0.15, np.pi - 0.15, n)
+    ph = np.linspace(0, 2 * np.pi, 2 * n, endpoint=False)
+    T, F = np.meshgrid(th, ph, indexing="ij")
+    pos = np.stack([np.sin(T) * np.cos(F), np.sin(T) * np.sin(F), np.cos(T)], -1).reshape(-1, 3) * 0.1
+    idx = np.arange(pos.shape[0]).reshape(n, 2 * n)
+    tris = []
+    for i in range(n - 1):
+        for j in range(2 * n):
+            j2 = (j + 1) % (2 * n)
+            tris += [[idx[i, j], idx[i + 1, j], idx[i + 1, j2]], [idx[i, j], idx[i + 1, j2], idx[i, j2]]]
+    return pos, np.array(tris)
+
+
+def test_a_mesh_without_uvs_gets_a_box_projection():
+    pos, tri_v = sphere()
+    mesh = as_mesh(pos, tri_v)
+    pose = pos * (1 + 0.1 * pos[:, 2:3] / 0.1)                    # a smooth swelling towards +z
+    pm = P.PositionMap(mesh, 128, poses=pose[None])
+    assert pm.layout.kind == "box-projection" and pm.layout.charts >= 6
+    worst, mean = pm.round_trip_error(pose)
+    assert worst < 0.01 and mean < 0.002
+
+
+def test_encode_decode_are_linear_and_the_file_round_trips(tmp_path):
+    pos, tri_v, cuv = cylinder()
+    mesh = as_mesh(pos, tri_v, corner_uv=cuv)
+    pm = P.PositionMap(mesh, 64)
+    rng = np.random.default_rng(0)
+    a, b = pos + 0.01 * rng.normal(size=pos.shape), pos + 0.01 * rng.normal(size=pos.shape)
+    ma, mb = pm.encode(a), pm.encode(b)
+    assert ma.shape == (64, 64, 3) and ma.dtype == np.float32
+    mix = pm.decode(0.3 * ma + 0.7 * mb) - pm.neutral
+    assert np.allclose(mix, 0.3 * (pm.decode(ma) - pm.neutral) + 0.7 * (pm.decode(mb) - pm.neutral), atol=1e-9)
+    path = tmp_path / "map.npz"
+    np.savez_compressed(path, **pm.arrays(ma))
+    again = P.PositionMap.from_arrays(np.load(path))
+    assert np.abs(again.decode(np.load(path)["map"]) - pm.decode(ma)).max() < 1e-5
+    with pytest.raises(InputError, match="shape"):
+        pm.decode(np.zeros((32, 32, 3)))
+    with pytest.raises(InputError, match="not a position-map file"):
+        P.PositionMap.from_arrays({"size": 64})
+
+
+def test_inputs_are_checked():
+    for bad in (32, 300, 100.5, "x"):
+        with pytest.raises(InputError, match="map size"):
+            P.check_size(bad)
+    pos, tri_v, uv = grid(4, 4)
+    with pytest.raises(InputError, match="no faces"):
+        P.MeshArrays(pos, [], np.zeros((0, 3), int))
+    with pytest.raises(InputError, match="vertex the mesh does not have"):
+        P.MeshArrays(pos, [0, 1, 99], [[0, 1, 2]])
+    with pytest.raises(InputError, match="UVs for"):
+        P.MeshArrays(pos, [0, 1, 2], [[0, 1, 2]], np.zeros((2, 2)))
+    quad = P.MeshArrays.from_polygons(pos, [0, 1, 5, 4, 1, 2, 6], [0, 4], [4, 3])
+    assert quad.triangles.tolist() == [[0, 1, 2], [0, 2, 3], [4, 5, 6]]
+    with pytest.raises(InputError, match="values"):
+        P.PositionMap(as_mesh(pos, tri_v, uv), 64, values="colour")
