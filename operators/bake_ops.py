@@ -23,6 +23,7 @@ from . import api, audio, convert, state, takes
 from .bake import BakeRecord, bake_steps, check_curves
 from .common import refuse, report_error, report_status, tracks_ready
 from .progress_ui import ProgressDisplay
+from .properties import face_of
 from .scene_data import describe, scene_fps
 
 STEP_SECONDS = 0.05      # baking time per modal timer tick
@@ -123,8 +124,8 @@ class BakeJob:
                                   options.settings(method_class(item.method)), mapping=mapping,
                                   primary=primary)
         built[item.object.name] = method
-        curves = core_retarget(tracks, method, track_id=None if item.track_id < 0 else item.track_id,
-                               options=options, scene_fps=fps)
+        curves = core_retarget(tracks, method, track_id=state.face_arg(face_of(item)), options=options,
+                               scene_fps=fps)
         if s.use_range:
             first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start, shift)
             curves = cliprange.trim_curves(curves, first, last, (start, end))

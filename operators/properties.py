@@ -139,7 +139,10 @@ class MIMIC_PG_target(PropertyGroup):
     track_id: IntProperty(name="Track", default=-1, min=-1,
                           description="Tracked face to follow: a track id, or -1: the main person (the one with the "
                                       "most frames, all their tracks over the clip; without people: the longest "
-                                      "track)")
+                                      "track). A Person, when set, comes first")
+    person: StringProperty(name="Person",
+                           description="A tracked person (P1, P2, ...: the Source box lists them) this character "
+                                       "follows, all their tracks over the clip; empty: Face decides")
     head_bone: StringProperty(name="Head Bone", description="Armature bone driven by head rotation "
                               "(empty: found by name)")
     head_object: PointerProperty(name="Head Object", type=bpy.types.Object,
@@ -170,6 +173,7 @@ class MIMIC_PG_tracked(PropertyGroup):
     faces: IntProperty(name="Faces", min=0, description="Faces (tracks) found")
     track_ids: StringProperty(name="Track IDs")
     people: StringProperty(name="People", description="One line per person (main first): id, frames, tracks")
+    people_ids: CollectionProperty(type=PropertyGroup, description="The people's ids (main first), to pick from")
     fps: FloatProperty(name="FPS", min=0.0)
     estimator: StringProperty(name="Estimator")
     path: StringProperty(name="Tracks File", subtype="FILE_PATH",
@@ -256,7 +260,12 @@ def active_target(scene=None):
     return None
 
 
-def active_track_id(scene=None) -> int:
-    """The track the active target follows (-1, the main face, when there is no target)."""
+def face_of(item) -> int | str:
+    """What a target follows: its Person id (``"P2"``) when set, else its Face (a track id; -1: the main person)."""
+    return item.person.strip().upper() if item.person.strip() else item.track_id
+
+
+def active_track_id(scene=None) -> int | str:
+    """What the active target follows (``face_of``; -1, the main person, when there is no target)."""
     item = active_target(scene)
-    return item.track_id if item is not None else -1
+    return face_of(item) if item is not None else -1

@@ -71,6 +71,12 @@ def remember(scene, tracks: Tracks, saved_path: str | os.PathLike | None = None,
     t.faces = len(tracks.tracks)
     t.track_ids = ", ".join(str(tr.id) for tr in tracks.tracks)
     t.people = people_summary(tracks)
+    t.people_ids.clear()
+    if tracks.people:
+        from ..addon.tracking.casting import ranked
+        for p in ranked(tracks):
+            t.people_ids.add().name = p.id
+    forget_thumbnails()
     t.fps = float(tracks.fps)
     t.estimator = tracks.estimator or ""
     t.path = str(saved_path) if saved_path else ""
@@ -85,6 +91,56 @@ def remember(scene, tracks: Tracks, saved_path: str | os.PathLike | None = None,
 
 def forget_all() -> None:
     _CACHE.clear()
+    forget_thumbnails()
+
+
+# -- the people's faces in the sidebar --------------------------------------------------------------------------
+_THUMBS: dict = {"previews": None, "source": ""}    # a bpy.utils.previews collection: one icon per person id
+
+
+def forget_thumbnails() -> None:
+    """Drop the people's thumbnails (new tracks, unregister)."""
+    if _THUMBS["previews"] is not None:
+        import bpy.utils.previews
+        bpy.utils.previews.remove(_THUMBS["previews"])
+    _THUMBS.update(previews=None, source="")
+
+
+def load_thumbnails(scene) -> int:
+    """Cut every person's thumbnail from the tracked clip (``casting.thumbnail_images``) into icons the
+    sidebar shows beside their lines; returns how many. InputError when the clip cannot be read."""
+    import bpy.utils.previews
+    import numpy as np
+    from ..addon.tracking import casting
+    tracks = current_tracks(scene)
+    if not tracks.people:
+        raise InputError("these tracks have no people (a Live Link CSV, or tracked with people off)")
+    images = casting.thumbnail_images(tracks, casting.ranked(tracks))
+    forget_thumbnails()
+    previews = bpy.utils.previews.new()
+    for pid, bgr in images.items():
+        h, w = bgr.shape[:2]
+        rgba = np.ones((h, w, 4), np.float32)
+        rgba[..., :3] = bgr[::-1, :, ::-1] / 255.0            # Blender's pixels: bottom row first, RGB(A)
+        icon = previews.new(pid)
+        icon.image_size = (w, h)
+        icon.image_pixels_float.foreach_set(rgba.ravel())
+    _THUMBS.update(previews=previews, source=scene.mimic.tracked.source)
+    return len(images)
+
+
+def thumbnail(scene, person_id: str):
+    """A person's thumbnail (an ``ImagePreview``), None when none is loaded for the scene's current tracks."""
+    previews = _THUMBS["previews"]
+    if previews is None or _THUMBS["source"] != scene.mimic.tracked.source or person_id not in previews:
+        return None
+    return previews[person_id]
+
+
+def thumbnail_icon(scene, person_id: str) -> int:
+    """The icon id of a person's thumbnail (0: none loaded, or background mode, where Blender makes no icons)."""
+    preview = thumbnail(scene, person_id)
+    return preview.icon_id if preview is not None else 0
 
 
 def cached(key: str, estimator: str | None = "") -> Tracks | None:
@@ -120,12 +176,20 @@ def current_tracks(scene) -> Tracks:
     return found
 
 
-def track_for(tracks: Tracks, track_id: int) -> Track:
-    """The track a target follows: ``track_id`` < 0 is the main person's (all their tracks; the longest
-    track when the tracks have no people table)."""
+def track_for(tracks: Tracks, track_id: int | str) -> Track:
+    """The track a target follows: a person id (``"P2"``: all their tracks), a track id, or < 0: the main
+    person's (all their tracks; the longest track when the tracks have no people table)."""
     if not tracks.tracks:
         raise InputError(f"no face was found in '{Path(tracks.source).name}'")
-    return tracks.face_track(None if track_id < 0 else track_id)
+    return tracks.face_track(face_arg(track_id))
+
+
+def face_arg(face: int | str) -> int | str | None:
+    """``face_of``'s value as ``Tracks.face_track`` / ``core.retarget`` take it (None: the main person)."""
+    if isinstance(face, str):
+        from ..addon.io.tracks import face_key
+        return face_key(face)
+    return None if face < 0 else face
 
 
 def people_summary(tracks: Tracks) -> str:

@@ -22,7 +22,7 @@ from ..addon.errors import InputError, MimicError, OutputError
 from ..addon.progress import Cancelled, Progress
 from ..addon.io.video import IMAGE_EXTENSIONS
 from . import api, state
-from .common import refuse, report_error, report_status
+from .common import refuse, report_error, report_status, tracks_ready
 from .progress_ui import ModalJob
 
 _RUNNING: list["TrackJob"] = []      # the job of the running modal operator (at most one)
@@ -182,4 +182,23 @@ class MIMIC_OT_track(ModalJob, Operator):
         self._end(context)
 
 
-CLASSES = (MIMIC_OT_track,)
+class MIMIC_OT_people_faces(Operator):
+    """Show each tracked person's face beside their line (cut from the clip)"""
+    bl_idname = "mimic.people_faces"
+    bl_label = "Show Faces"
+    bl_options = {'REGISTER'}
+
+    @classmethod
+    def poll(cls, context):
+        return tracks_ready(cls, context)
+
+    def execute(self, context):
+        try:
+            n = state.load_thumbnails(context.scene)
+        except MimicError as exc:
+            return report_error(self, exc)
+        self.report({'INFO'}, f"{n} face{'s' if n != 1 else ''} cut from the clip")
+        return {'FINISHED'}
+
+
+CLASSES = (MIMIC_OT_track, MIMIC_OT_people_faces)

@@ -2,6 +2,7 @@
 from bpy.types import UIList
 
 from ..operators.convert import short_name
+from ..operators.properties import face_of
 
 TARGET_ICONS = {"MESH": "OUTLINER_OB_MESH", "ARMATURE": "OUTLINER_OB_ARMATURE"}
 
@@ -19,7 +20,8 @@ class MIMIC_UL_targets(UIList):
         row.label(text=obj.name, icon=TARGET_ICONS.get(obj.type, "OBJECT_DATA"))
         sub = row.row()
         sub.alignment = "RIGHT"
-        sub.label(text="main face" if item.track_id < 0 else f"face {item.track_id}")
+        face = face_of(item)
+        sub.label(text=face if isinstance(face, str) else "main face" if face < 0 else f"face {face}")
 
 
 class MIMIC_UL_mapping(UIList):

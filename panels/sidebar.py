@@ -82,10 +82,22 @@ class MIMIC_PT_source(_MimicPanel, Panel):
             if t.start_timecode:
                 col.label(text=f"Starts at timecode {t.start_timecode}")
             lines = t.people.splitlines()
+            faces = False
             for n, line in enumerate(lines[:6]):      # main person first; a Face of -1 follows them
-                col.label(text=line + ("  (main)" if n == 0 else ""), icon="USER" if n == 0 else "BLANK1")
+                pid = line.split(":", 1)[0]
+                icon = state.thumbnail_icon(context.scene, pid)
+                faces = faces or bool(icon)
+                text = line + ("  (main)" if n == 0 else "")
+                if icon:
+                    row = col.row(align=True)
+                    row.template_icon(icon_value=icon, scale=2.0)
+                    row.label(text=text)
+                else:
+                    col.label(text=text, icon="USER" if n == 0 else "BLANK1")
             if len(lines) > 6:
                 col.label(text=f"... and {len(lines) - 6} more (cli.py people TRACKS.json)", icon="BLANK1")
+            if lines and not faces:
+                col.operator("mimic.people_faces", icon="COMMUNITY")
             if not state.has_tracks(context.scene):
                 col.label(text="Tracks file missing: track again", icon="ERROR")
         sub = _switched(layout, s, "use_timecode_start", "Timecode", text="Align to Timecode")
@@ -115,7 +127,11 @@ class MIMIC_PT_targets(_MimicPanel, Panel):
             return
         _property_split(layout)
         layout.prop(item, "object")
-        layout.prop(item, "track_id", text="Face")
+        if s.tracked.people_ids:
+            layout.prop_search(item, "person", s.tracked, "people_ids", text="Person", icon="USER")
+        row = layout.row()
+        row.active = not item.person.strip()       # a Person comes first
+        row.prop(item, "track_id", text="Face")
         if item.object is not None and item.object.type == "ARMATURE":
             layout.prop_search(item, "head_bone", item.object.data, "bones", text="Head Bone")
         layout.prop(item, "head_object")

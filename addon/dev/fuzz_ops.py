@@ -992,6 +992,14 @@ def add_cases(b, root: Path, good: Path, good_csv: Path, blends: Path) -> None:
     op("the clip a text file", prev, {}, py=T(txt_src), inputs=[txt_src.parent, vids["notes.mov"]],
        message="notes.mov")
     op("nothing tracked", prev, {}, poll=True, message="Track")
+    faces = "mimic.people_faces"
+    op("a Live Link take (no people)", faces, {}, py=T(good_csv), inputs=[good_csv], message="no people")
+    op("the clip deleted", faces, {}, py=T(gone_src), inputs=[gone_src.parent], message="clip.avi")
+    op("the clip a text file", faces, {}, py=T(txt_src), inputs=[txt_src.parent, vids["notes.mov"]],
+       message="notes.mov")
+    op("the tracks file broken on disk", faces, {}, py=T(good, saved=broken, forget=True),
+       inputs=[broken.parent], message=broken.name)
+    op("nothing tracked", faces, {}, poll=True, message="Track")
 
     # ---- targets and auto-match
     op("nothing selected", "mimic.target_add", {}, blend=face, py="select()\n", poll=True, message="Select")

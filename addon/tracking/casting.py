@@ -508,8 +508,9 @@ def describe(tracks: Tracks) -> list[str]:
     return lines
 
 
-def _thumbnail_images(tracks: Tracks, people: list[Person], source=None) -> dict[str, np.ndarray]:
-    """Per person id its thumbnail crop, decoded from the source (the frames up to the last thumbnail's)."""
+def thumbnail_images(tracks: Tracks, people: list[Person], source=None) -> dict[str, np.ndarray]:
+    """Per person id its thumbnail crop (BGR), decoded from the source (the frames up to the last thumbnail's);
+    the contact sheet and the sidebar's faces use it."""
     out, need = {}, {}
     for p in people:
         th = p.thumbnail if p.thumbnail is not None else thumbnail_for(tracks, p.tracks)
@@ -531,7 +532,7 @@ def _thumbnail_images(tracks: Tracks, people: list[Person], source=None) -> dict
 def contact_sheet(tracks: Tracks, source=None, columns: int = 5) -> np.ndarray:
     """The people's contact sheet (BGR image): per person (main first) its thumbnail, id, frames and shots."""
     people = ranked(tracks)
-    images = _thumbnail_images(tracks, people, source)
+    images = thumbnail_images(tracks, people, source)
     main = tracks.main_person()
     cols = max(1, min(columns, len(people)))
     rows = max(1, -(-len(people) // cols))

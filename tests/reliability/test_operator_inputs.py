@@ -22,7 +22,7 @@ FILE_OPERATORS = {"mimic.import_livelink_csv", "mimic.export_livelink_csv", "mim
                   "mimic.mapping_preset_load", "mimic.landmarks_load", "mimic.landmarks_save", "mimic.track",
                   "mimic.bake", "mimic.library_build", "mimic.character_train", "mimic.calibrate",
                   "mimic.preview_frame", "mimic.target_add", "mimic.target_remove", "mimic.automap",
-                  "mimic.landmark_set"}
+                  "mimic.landmark_set", "mimic.people_faces"}
 
 
 @pytest.fixture(scope="module")

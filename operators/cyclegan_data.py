@@ -1,0 +1,55 @@
+"""Domain B of the ``cyclegan`` method: a character's poses as position maps (bpy layer, issue 10).
+
+``character_set`` evaluates the character through the depsgraph at pose-library style samples (the
+neutral, each control alone at 0.25 / 0.5 / 0.75 / 1 of its range and sparse random mixtures of 2-4
+controls within their slider ranges: ``exprgen.library.sample_poses``), reads the evaluated meshes
+in bulk and encodes them with the position-map codec (``addon/methods/cyclegan/posmap.py``, laid out
+for the shape keys at full strength). It also returns what inference needs beside the network: the
+codec's arrays, each control's displacement at full strength (the basis the predicted mesh is
+projected onto) and the landmark vertices of the character's pose library (the landmark loss's and
+the benchmark's points). Every control value is restored afterwards (``character_analysis``).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..addon.errors import InputError
+from ..addon.methods.cyclegan.posmap import PositionMap
+from ..addon.methods.exprgen import library as lib
+from . import character_analysis as ca
+from . import posmap_io
+
+
+def character_set(obj, character, size: int = 64, samples: int = 1000, cache_dir=None, landmarks=None,
+                  seed: int = 0, progress=None) -> dict:
+    """Arrays of the character's domain B (``maps`` (P, S, S, 3) float32, ``values`` (P, C)), its codec
+    (``PositionMap.arrays``), ``basis`` (C, V, 3) displacement of each control from its neutral to
+    its maximum (per unit of value), ``keys`` / ``ranges`` of the controls and ``landmark_ids`` (20,)."""
+    from .api import pose_library
+    controls = ca.expression_controls(character)
+    if not controls:
+        raise InputError(f"'{obj.name}' has no shape keys or custom properties: the cyclegan method "
+                         f"projects its meshes onto them")
+    library, _ = pose_library(obj, character, cache_dir=cache_dir, landmarks=landmarks, samples=0,
+                              progress=progress)
+    if (library.landmark_ids < 0).all():
+        raise InputError(f"no landmarks for '{obj.name}' (give --landmarks {obj.name}=FILE.json; "
+                         f"cli.py character landmarks writes one)")
+    values = lib.sample_poses(controls, int(samples), seed)
+    positions = ca.evaluate_poses(obj, controls, values, progress=progress)
+    mesh = posmap_io.neutral_arrays(obj)
+    if positions.shape[1] != len(mesh.positions):
+        raise InputError(f"'{obj.name}': the evaluated mesh changes its vertex count with its controls")
+    _, key_poses = posmap_io.shape_key_poses(obj)
+    codec = PositionMap(mesh, size, poses=key_poses if len(key_poses) else None)
+    maps = np.stack([codec.encode(p) for p in positions]).astype(np.float32)
+    lo = np.array([min(c.minimum, c.maximum) for c in controls], np.float64)
+    hi = np.array([max(c.minimum, c.maximum) for c in controls], np.float64)
+    unit = np.where(np.abs(hi) > 1e-9, hi, lo)                  # each control at its far end
+    ends = np.diag(unit).astype(np.float32)
+    basis = ca.evaluate_poses(obj, controls, ends) - positions[0][None]
+    basis = basis / unit[:, None, None]
+    return {"maps": maps, "values": values.astype(np.float32), "basis": basis.astype(np.float32),
+            "keys": np.array([c.key for c in controls], dtype=str), "ranges": np.stack([lo, hi], 1),
+            "landmark_ids": np.asarray(library.landmark_ids, np.int32),
+            "character": np.str_(obj.name), **codec.arrays()}
