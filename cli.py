@@ -6,11 +6,13 @@ Commands:
   retarget  --blend IN.blend (--video V | --tracks T) --target OBJ ... --out OUT.blend [--report R.json]
   character prepare|train|landmarks --blend B --target OBJ ...  per-character set-up of --method exprgen
   character posmap --blend B --target OBJ [--size 128] --out MAP.npz  the UV position map (issue 10) and its round trip
+  character train-cyclegan --blend B --target OBJ --video V [--video V2] --out MODEL_DIR [--minutes N]  --method cyclegan's model
   bench   per-stage timings and end-to-end frames/s on the shared clips (writes docs/benchmarks.md)
   bench-accuracy  estimator accuracy (mimic vs mediapipe) on the val renders and real clips (docs/benchmarks.md)
   bench-batch  [--minutes 30] [--shots 50]  long / 4K clips and a batch: memory, fps, 1 vs 2 jobs (docs/benchmarks.md)
   bench-visibility  [--tracks T.json]  hidden eye / mouth side on the hamilton clip: before / after (docs/benchmarks.md)
   bench-posmap  [--size 128]  position-map round trip on every shared character (issue 10; docs/benchmarks.md)
+  bench-cyclegan  --model DIR  a cyclegan model vs issue 10's gates: mouth r on obama, eyes, projection, ms/frame (docs/benchmarks.md)
   bench-faces  [--no-cost]  many faces on the hamilton clip: tracks, people, audience shot, cost per extra face (docs/benchmarks.md)
   build   [--out dist/] [--no-split]  the installable extension zips, one per platform (after setup.sh)
   fuzz    [--out DIR] [--jobs N] [--report F.json]  the bad-input corpus: every case must exit 0 or 2 (addon/dev/fuzz.py)
@@ -150,6 +152,18 @@ def add_character_parser(sub, core) -> None:
     pm.add_argument("--values", choices=["displacement", "position"], default="displacement",
                     help="what a texel holds: the displacement from the neutral (default) or the position")
     pm.add_argument("--out", required=True, metavar="MAP.npz", help="position-map file to write")
+    tc = csub.add_parser("train-cyclegan", help="train a --method cyclegan model (face crop -> position map)",
+                         description="Sample --target's poses as position maps (domain B), cut aligned face crops of "
+                                     "the actor from each --video (domain A) and train the CycleGAN (torch CPU, a "
+                                     "subprocess) for --minutes of wall clock; export the best generator to ONNX with "
+                                     "a model card into --out (resumable: checkpoint.pt there). Progress on stderr.")
+    common(tc)
+    tc.add_argument("--video", action="append", required=True, metavar="V", help="a clip of the actor (repeatable)")
+    tc.add_argument("--out", required=True, metavar="MODEL_DIR", help="model folder (give it to retarget --model)")
+    tc.add_argument("--minutes", type=float, default=30.0, help="wall-clock training budget (default 30)")
+    tc.add_argument("--size", type=int, default=64, metavar="PX", help="map and crop size, 64-128 (default 64)")
+    tc.add_argument("--restart", action="store_true", help="start afresh instead of resuming checkpoint.pt")
+    tc.add_argument("--steps", type=int, default=0, help=argparse.SUPPRESS)     # tests: stop after N steps
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -318,6 +332,16 @@ def build_parser() -> argparse.ArgumentParser:
     fb.add_argument("--no-cost", action="store_true", help="skip the cost runs (tracks and people only)")
     fb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
+    cgb = sub.add_parser("bench-cyclegan", help="a trained cyclegan model against issue 10's gates (docs/benchmarks.md)",
+                         description="Mouth opening on the output mesh vs the human's inner-lip gap, each eyelid vs the "
+                                     "human's, shape-key projection vs mesh output, mesh validity and inference ms per "
+                                     "frame on one core (training/cyclegan/bench.py); writes docs/benchmarks.md.")
+    cgb.add_argument("--model", required=True, metavar="DIR", help="model folder (cli.py character train-cyclegan)")
+    cgb.add_argument("--video", default=str(HERE.parent / "shared" / "data" / "media" / "obama.mp4"),
+                     help="clip for the mouth (default the shared obama.mp4)")
+    cgb.add_argument("--eyes-video", default=str(HERE.parent / "shared" / "data" / "media" / "short_hamilton_clip.mp4"),
+                     help="clip for the eyes (default the shared hamilton clip; '' for none)")
+    cgb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
     pmb = sub.add_parser("bench-posmap", help="position-map round trip on every shared character (issue 10; "
                                              "docs/benchmarks.md)",
                          description="Every shared character's mesh -> UV position map -> mesh: the round-trip error "
@@ -1011,12 +1035,58 @@ def _character_posmap(args) -> int:
     return 0
 
 
+def _character_train_cyclegan(mimic, args) -> int:
+    """``character train-cyclegan``: both domains' data, then the trainer in a subprocess."""
+    import json
+    import math
+
+    from mimic.addon.errors import InputError
+    from mimic.addon.progress import StderrProgress
+    from mimic.operators import cyclegan_data as cd
+    out = Path(args.out)
+    if not 64 <= args.size <= 128:
+        raise InputError(f"--size must lie in 64-128 px for training on a CPU, got {args.size}")
+    if not (math.isfinite(args.minutes) and args.minutes > 0):
+        raise InputError(f"--minutes must be a positive number, got {args.minutes}")
+    for v in args.video:
+        if not Path(v).exists():
+            raise InputError(f"--video not found: {v}")
+    cd.trainer_module()
+    _check_writable_dir(out)
+    files = _landmark_files(args.landmarks)
+    progress = None if args.quiet else StderrProgress()
+    with _BlenderLogToStderr():
+        bpy, obj = _open_character(args)
+        from mimic.operators.scene_data import describe
+        character = cd.character_set(obj, describe(obj), args.size, 1000 if args.samples is None else args.samples,
+                                     cache_dir=args.cache, landmarks=files.get(obj.name), progress=progress)
+    print(f"domain B: {len(character['maps'])} position maps of {obj.name} ({args.size} px)", file=sys.stderr)
+    human = cd.human_set([mimic.api.track(v, progress=progress) for v in args.video], args.size)
+    print(f"domain A: {len(human['crops'])} face crops from {len(args.video)} clip(s)", file=sys.stderr)
+    data = out / "data.npz"
+    with _writing(data):
+        cd.write_training_data(data, character, human, str(Path(args.blend).resolve()))
+    rc = cd.run_trainer(data, out, args.minutes, restart=args.restart, steps=args.steps)
+    if rc != 0:
+        print(f"error: the trainer failed (exit {rc}); see its lines above", file=sys.stderr)
+        return 1
+    meta = json.loads((out / "cyclegan.json").read_text())
+    m, t = meta["metrics"], meta["training"]
+    rs = ", ".join(f"{k} {v:.2f}" for k, v in (m.get("r_with_human_signals") or {}).items())
+    print(f"trained {t['steps']} steps ({t['epochs']} epochs, {t['minutes']} min); best epoch {m['best_epoch']}: "
+          f"landmark error {m['landmark_error']:.4f}; r with the human's signals: {rs}")
+    print(f"wrote {out / 'generator.onnx'} and {out / 'model_card.md'}")
+    return 0
+
+
 def cmd_character(mimic, args) -> int:
     import json
     import time
 
     if args.character_command == "posmap":
         return _character_posmap(args)
+    if args.character_command == "train-cyclegan":
+        return _character_train_cyclegan(mimic, args)
     if args.character_command == "landmarks":
         from mimic.addon.methods.exprgen import library as lib
         from mimic.operators import landmarks as lm
@@ -1128,6 +1198,15 @@ def cmd_bench_visibility(mimic, args) -> int:
     return _dev("bench_visibility").main(args)
 
 
+def cmd_bench_cyclegan(mimic, args) -> int:
+    try:
+        from training.cyclegan import bench
+    except ImportError as exc:
+        from mimic.addon.errors import InputError
+        raise InputError(f"bench-cyclegan needs the development checkout ({exc})") from None
+    return bench.main(args)
+
+
 def cmd_bench_posmap(mimic, args) -> int:
     from mimic.addon.methods.cyclegan.posmap import check_size
     check_size(args.size)
@@ -1170,12 +1249,12 @@ def main(argv: list[str] | None = None) -> int:
     atomic.install_signal_cleanup()    # SIGTERM: temporary files removed, "error: interrupted", exit 2
 
     try:
-        if args.command in ("bench", "bench-accuracy", "bench-exprgen", "bench-batch", "bench-visibility", "bench-faces", "bench-posmap"):    # before minutes of measuring
+        if args.command in ("bench", "bench-accuracy", "bench-exprgen", "bench-batch", "bench-visibility", "bench-faces", "bench-posmap", "bench-cyclegan"):    # before minutes of measuring
             _check_writable(Path(args.write))
         elif args.command == "build":
             _check_writable_dir(Path(args.out))
         return {"track": cmd_track, "people": cmd_people, "retarget": cmd_retarget, "bench": cmd_bench, "bench-accuracy": cmd_bench_accuracy,
-                "bench-exprgen": cmd_bench_exprgen, "bench-batch": cmd_bench_batch, "bench-visibility": cmd_bench_visibility, "bench-posmap": cmd_bench_posmap, "bench-faces": cmd_bench_faces, "character": cmd_character,
+                "bench-exprgen": cmd_bench_exprgen, "bench-batch": cmd_bench_batch, "bench-visibility": cmd_bench_visibility, "bench-posmap": cmd_bench_posmap, "bench-cyclegan": cmd_bench_cyclegan, "bench-faces": cmd_bench_faces, "character": cmd_character,
                 "batch": cmd_batch,
                 "farm": cmd_farm,
                 "build": cmd_build, "fuzz": cmd_fuzz}[args.command](mimic, args)

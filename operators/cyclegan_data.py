@@ -22,7 +22,7 @@ from . import posmap_io
 
 def character_set(obj, character, size: int = 64, samples: int = 1000, cache_dir=None, landmarks=None,
                   seed: int = 0, progress=None) -> dict:
-    """Arrays of the character's domain B (``maps`` (P, S, S, 3) float32, ``values`` (P, C)), its codec
+    """Arrays of the character's domain B (``maps`` (P, S, S, 3) float32, ``pose_values`` (P, C)), its codec
     (``PositionMap.arrays``), ``basis`` (C, V, 3) displacement of each control from its neutral to
     its maximum (per unit of value), ``keys`` / ``ranges`` of the controls and ``landmark_ids`` (20,)."""
     from .api import pose_library
@@ -49,7 +49,70 @@ def character_set(obj, character, size: int = 64, samples: int = 1000, cache_dir
     ends = np.diag(unit).astype(np.float32)
     basis = ca.evaluate_poses(obj, controls, ends) - positions[0][None]
     basis = basis / unit[:, None, None]
-    return {"maps": maps, "values": values.astype(np.float32), "basis": basis.astype(np.float32),
+    return {"maps": maps, "pose_values": values.astype(np.float32), "basis": basis.astype(np.float32),
             "keys": np.array([c.key for c in controls], dtype=str), "ranges": np.stack([lo, hi], 1),
             "landmark_ids": np.asarray(library.landmark_ids, np.int32),
             "character": np.str_(obj.name), **codec.arrays()}
+
+
+def human_set(tracks_list, size: int = 64, face=None) -> dict:
+    """Domain A from tracked clips (``Tracks``, one per video): the main person's (or ``face``'s)
+    aligned crops, their ``signals`` and where each came from."""
+    from ..addon.methods.cyclegan import crops as C
+    crops, sigs, video, frames = [], [], [], []
+    for i, tracks in enumerate(tracks_list):
+        if not tracks.tracks:
+            raise InputError(f"no face found in {tracks.source}")
+        track = tracks.face_track(face)
+        ok = np.isfinite(track.landmarks).all((1, 2))
+        fr, cr = C.track_crops(tracks, track, size)
+        crops.append(cr)
+        sigs.append(C.signals(track.landmarks[ok]))
+        video += [i] * len(fr)
+        frames.append(fr)
+    pos, neg = C.ict_spans()
+    return {"crops": np.concatenate(crops), "signals": np.concatenate(sigs).astype(np.float32),
+            "video": np.array(video, np.int32), "frames": np.concatenate(frames).astype(np.int32),
+            "videos": np.array([str(t.source) for t in tracks_list], dtype=str),
+            "human_spans": np.stack([pos, neg]).astype(np.float32)}
+
+
+def trainer_python() -> str:
+    """A Python with torch for the training subprocess: ``$MIMIC_TORCH_PYTHON``, else the checkout's
+    ``.venv``, else this one (the bpy module in a development venv)."""
+    import os
+    import sys
+    from pathlib import Path
+    env = os.environ.get("MIMIC_TORCH_PYTHON")
+    if env:
+        return env
+    venv = Path(__file__).resolve().parents[1] / ".venv" / "bin" / "python"
+    return str(venv) if venv.exists() else sys.executable
+
+
+def trainer_module():
+    """The checkout root holding ``training/cyclegan/train.py``; InputError in an installed extension."""
+    from pathlib import Path
+    root = Path(__file__).resolve().parents[1]
+    if not (root / "training" / "cyclegan" / "train.py").is_file():
+        raise InputError("training a cyclegan model needs the development checkout (training/cyclegan/ is not "
+                         "part of the installed extension) and a Python with torch")
+    return root
+
+
+def write_training_data(path, character: dict, human: dict, blend: str = "") -> None:
+    """Both domains in one .npz (atomically) for ``training/cyclegan/train.py``."""
+    from ..addon.io import atomic
+    with atomic.atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **character, **human, blend=np.str_(blend))
+
+
+def run_trainer(data, out, minutes: float, restart: bool = False, steps: int = 0, extra=()) -> int:
+    """Run the trainer as a subprocess (its progress lines go to this process's stderr); its exit code."""
+    import subprocess
+    root = trainer_module()
+    cmd = [trainer_python(), "-m", "training.cyclegan.train", "--data", str(data), "--out", str(out),
+           "--minutes", f"{float(minutes):g}", *(["--restart"] if restart else []),
+           *(["--steps", str(int(steps))] if steps else []), *extra]
+    return subprocess.run(cmd, cwd=str(root)).returncode

@@ -1,0 +1,141 @@
+"""A trained ``cyclegan`` model folder and its inference (bpy-free, onnxruntime only; issue 10).
+
+A model folder (written by ``training/cyclegan/train.py``, made by ``cli.py character train-cyclegan``)
+holds:
+
+- ``generator.onnx``: the generator G_A→B, human face crop (N, 3, S, S) in [-1, 1] → position map
+  (N, 3, S, S) in network units (times ``map_scale``: the map's values, displacement / diagonal);
+- ``character.npz``: the character's position-map codec (``PositionMap.arrays``), the controls'
+  ``keys``, slider ``ranges`` and displacement ``basis`` (C, V, 3) per unit of value, and its
+  ``landmark_ids``;
+- ``cyclegan.json``: what was trained on what (sizes, ``map_scale``, the crop's layout, the
+  generator's sha256, metrics);
+- ``model_card.md``, ``previews/`` and the resumable ``checkpoint.pt`` (training only).
+
+``CycleganModel`` runs the generator, decodes maps to vertices and projects the vertices onto the
+controls (``project``: least squares on the displacement basis, every value within its slider
+range, so non-negative for the usual 0..1 shape keys).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ...errors import InputError, ModelError
+from . import crops as C
+from .posmap import PositionMap
+
+FORMAT = "mimic-cyclegan-model"
+VERSION = 1
+META, GENERATOR, CHARACTER, CARD = "cyclegan.json", "generator.onnx", "character.npz", "model_card.md"
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+def box_least_squares(gram: np.ndarray, rhs: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                      sweeps: int = 200, tol: float = 1e-9) -> np.ndarray:
+    """(N, C) minimisers of ``0.5 w'Gw - b'w`` with ``lo <= w <= hi`` for each row ``b`` of ``rhs``
+    (N, C), by exact coordinate descent (vectorised over rows; converges for G positive
+    semi-definite, the Gram matrix of a least-squares problem)."""
+    g = np.asarray(gram, np.float64)
+    b = np.atleast_2d(np.asarray(rhs, np.float64))
+    lo = np.asarray(lo, np.float64)
+    hi = np.asarray(hi, np.float64)
+    diag = np.maximum(np.diag(g), 1e-12)
+    w = np.clip(np.zeros_like(b), lo, hi)
+    for _ in range(sweeps):
+        change = 0.0
+        for k in range(g.shape[0]):
+            grad = w @ g[:, k] - b[:, k]
+            new = np.clip(w[:, k] - grad / diag[k], lo[k], hi[k])
+            change = max(change, float(np.abs(new - w[:, k]).max(initial=0.0)))
+            w[:, k] = new
+        if change < tol:
+            break
+    return w
+
+
+class CycleganModel:
+    """A model folder opened for inference (``load``)."""
+
+    def __init__(self, folder: Path, meta: dict, codec: PositionMap, keys: list[str], ranges: np.ndarray,
+                 basis: np.ndarray, landmark_ids: np.ndarray, threads: int = 1):
+        import onnxruntime as ort
+        self.folder, self.meta, self.codec = folder, meta, codec
+        self.keys, self.ranges, self.basis, self.landmark_ids = keys, ranges, basis, landmark_ids
+        self.size = int(meta["map_size"])
+        self.crop_size = int(meta.get("crop_size", self.size))
+        self.map_scale = float(meta["map_scale"])
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = int(threads)
+        opts.inter_op_num_threads = 1
+        opts.log_severity_level = 3
+        self.session = ort.InferenceSession(str(folder / GENERATOR), opts, providers=["CPUExecutionProvider"])
+        self.input_name = self.session.get_inputs()[0].name
+        a = basis.reshape(len(keys), -1).astype(np.float64)
+        self._a = a
+        self._gram = a @ a.T
+
+    @classmethod
+    def load(cls, folder, threads: int = 1) -> "CycleganModel":
+        folder = Path(folder)
+        if not folder.is_dir():
+            raise InputError(f"cyclegan model folder not found: {folder} (train one: cli.py character "
+                             f"train-cyclegan --blend B --target OBJ --video V --out {folder})")
+        missing = [n for n in (META, GENERATOR, CHARACTER) if not (folder / n).is_file()]
+        if missing:
+            raise InputError(f"{folder} is not a finished cyclegan model: {', '.join(missing)} missing "
+                             f"(training still running, or stopped before its export?)")
+        try:
+            meta = json.loads((folder / META).read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"{folder / META} is not readable ({exc})") from None
+        if meta.get("format") != FORMAT:
+            raise InputError(f"{folder / META} is not a Mimic cyclegan model")
+        if meta.get("generator_sha256") and sha256(folder / GENERATOR) != meta["generator_sha256"]:
+            raise ModelError(f"{folder / GENERATOR} does not match the sha256 in {META}: export it again")
+        with np.load(folder / CHARACTER, allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        codec = PositionMap.from_arrays(data)
+        return cls(folder, meta, codec, [str(k) for k in data["keys"]], np.asarray(data["ranges"], np.float64),
+                   np.asarray(data["basis"], np.float32), np.asarray(data["landmark_ids"], np.int64), threads)
+
+    @property
+    def character(self) -> str:
+        return str(self.meta.get("character", ""))
+
+    def maps(self, crops: np.ndarray, batch: int = 16) -> np.ndarray:
+        """(N, S, S, 3) float32 position-map values of (N, s, s, 3) uint8 RGB face crops."""
+        x = C.to_network(crops)
+        out = []
+        for i in range(0, len(x), batch):
+            y = self.session.run(None, {self.input_name: x[i:i + batch]})[0]
+            out.append(y.transpose(0, 2, 3, 1) * self.map_scale)
+        return np.concatenate(out) if out else np.zeros((0, self.size, self.size, 3), np.float32)
+
+    def vertices(self, maps: np.ndarray) -> np.ndarray:
+        """(N, V, 3) object-space positions decoded from (N, S, S, 3) maps."""
+        return np.stack([self.codec.decode(m) for m in maps]) if len(maps) else \
+            np.zeros((0, *self.codec.neutral.shape))
+
+    def project(self, positions: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
+        """(N, C) control values whose blend of the basis comes nearest (least squares over every
+        vertex) to each of (N, V, 3) positions, each within its slider range; ``keep`` (C,) bool: only
+        those controls move (the others stay at 0, or the nearest end of their range)."""
+        d = (np.asarray(positions, np.float64) - self.codec.neutral[None]).reshape(len(positions), -1)
+        lo, hi = self.ranges[:, 0].copy(), self.ranges[:, 1].copy()
+        if keep is not None:
+            rest = np.clip(0.0, lo, hi)
+            lo = np.where(keep, lo, rest)
+            hi = np.where(keep, hi, rest)
+        return box_least_squares(self._gram, d @ self._a.T, lo, hi)
+
+    def reconstruct(self, values: np.ndarray) -> np.ndarray:
+        """(N, V, 3) positions of control values (N, C) through the linear basis."""
+        v = np.asarray(values, np.float64)
+        return self.codec.neutral[None] + np.einsum("nc,cvj->nvj", v, self.basis.astype(np.float64))

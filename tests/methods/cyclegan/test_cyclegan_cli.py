@@ -1,0 +1,92 @@
+"""``cli.py character train-cyclegan`` and ``retarget --method cyclegan`` end to end on a shared Jeeliz
+character and clip (real bpy, torch in a subprocess): a tiny model trains, resumes from its checkpoint,
+exports ONNX the bundled onnxruntime loads (opset <= 17) with a model card and previews, and drives
+the koala's shape keys within their slider ranges; bad input exits 2 with a clear last line."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("bpy", reason="bpy (Blender as a Python module) is not installed in this Python")
+pytest.importorskip("torch", reason="torch (training only) is not installed")
+
+from support import SHARED, need  # noqa: E402
+from test_cli import assert_input_error, run_cli  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def koala():
+    return need(SHARED / "characters" / "koala.blend", "the shared test characters")
+
+
+@pytest.fixture(scope="module")
+def obama():
+    return need(SHARED / "media" / "obama.mp4", "the shared test media")
+
+
+@pytest.fixture(scope="module")
+def trained(koala, obama, tmp_path_factory):
+    root = tmp_path_factory.mktemp("cyclegan")
+    out = root / "model"
+    proc = run_cli("character", "train-cyclegan", "--blend", str(koala), "--target", "koala", "--video", str(obama),
+                   "--out", str(out), "--minutes", "2", "--steps", "12", "--samples", "60", "--cache",
+                   str(root / "cache"), "--quiet")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return out, root, proc
+
+
+def test_train_writes_an_onnx_model_card_previews_and_a_checkpoint(trained):
+    import onnx
+    import onnxruntime as ort
+    out, _, proc = trained
+    for name in ("generator.onnx", "character.npz", "cyclegan.json", "model_card.md", "checkpoint.pt"):
+        assert (out / name).is_file(), name
+    assert list((out / "previews").glob("epoch_*.png"))
+    assert "landmark" in proc.stderr and "D_3D" in proc.stderr          # the progress line with its losses
+    meta = json.loads((out / "cyclegan.json").read_text())
+    assert meta["training"]["steps"] == 12 and meta["map_size"] == 64
+    assert max(o.version for o in onnx.load(str(out / "generator.onnx")).opset_import if o.domain in ("", "ai.onnx")) <= 17
+    sess = ort.InferenceSession(str(out / "generator.onnx"), providers=["CPUExecutionProvider"])
+    y = sess.run(None, {"crop": np.zeros((2, 3, 64, 64), np.float32)})[0]
+    assert y.shape == (2, 3, 64, 64)
+    card = (out / "model_card.md").read_text()
+    assert "Source data" in card and "Licence" in card and "Metrics" in card
+    assert "trained 12 steps" in proc.stdout
+
+
+def test_train_resumes_from_its_checkpoint(trained, koala, obama):
+    out, root, _ = trained
+    proc = run_cli("character", "train-cyclegan", "--blend", str(koala), "--target", "koala", "--video", str(obama),
+                   "--out", str(out), "--minutes", "2", "--steps", "3", "--samples", "60", "--cache",
+                   str(root / "cache"), "--quiet")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "resumed from checkpoint.pt" in proc.stderr
+    assert json.loads((out / "cyclegan.json").read_text())["training"]["steps"] == 15
+
+
+def test_retarget_with_the_model_keys_the_shape_keys_within_range(trained, koala, obama):
+    out, root, _ = trained
+    report = root / "r.json"
+    proc = run_cli("retarget", "--blend", str(koala), "--video", str(obama), "--target", "koala", "--method",
+                   "cyclegan", "--model", str(out), "--out", str(root / "o.blend"), "--report", str(report),
+                   "--no-audio")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    target = json.loads(report.read_text())["targets"][0]
+    assert target["method"] == "cyclegan" and len(target["channels_keyed"]) == 11
+    assert target["cyclegan"]["frames"] == 55 and target["frames_keyed"] > 40
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(root / "o.blend"))
+    action = bpy.data.objects["koala"].data.shape_keys.animation_data.action
+    values = [kp.co[1] for fc in action.fcurves for kp in fc.keyframe_points]
+    assert values and min(values) >= -1e-6 and max(values) <= 1 + 1e-6      # within the sliders (0..1)
+
+
+def test_cyclegan_refuses_a_missing_model(koala, obama, tmp_path):
+    base = ("retarget", "--blend", str(koala), "--video", str(obama), "--target", "koala", "--method", "cyclegan",
+            "--out", str(tmp_path / "o.blend"))
+    assert_input_error(run_cli(*base), "--model")
+    assert_input_error(run_cli(*base, "--model", str(tmp_path / "nope")), "model folder not found")
+    assert_input_error(run_cli("character", "train-cyclegan", "--blend", str(koala), "--target", "koala", "--video",
+                               str(tmp_path / "none.mp4"), "--out", str(tmp_path / "m")), "--video not found")
