@@ -9,6 +9,8 @@ On short_hamilton_clip.mp4 (tracked once, people included):
   one person, the main person is that performer (also in the far shot 0-19) with >= 125 of 275 frames;
 - **audience shot** (211-274): per person the fraction of the shot's frames tracked; >= 3 people on >= 80 %;
 - **hidden eye**: the turned-head tracks' blink gate, from ``bench_visibility``;
+- **identity**: the converted embedding against dlib (when dlib-bin is installed) and same / different-person
+  verification with Mimic's run-time embeddings (``training/embedding_check.py``, shared with the tests);
 - **cost**: the audience shot's frames decoded once, then tracked in one process with at most one face and with
   every face, alternating, best of ``REPEATS``: wall ms per frame, faces per frame, landmark-model runs per face
   and the cost of each extra face (ms per face-frame beyond the first); beside it the stage figures on their own
@@ -186,6 +188,21 @@ def measure_cost(clip: Path, shot: tuple[int, int]) -> dict:
             "peer": peer(frames)}
 
 
+def measure_identity(media: Path) -> dict:
+    """The embedding gates: the converted model vs dlib on dlib's chips, and verification with Mimic's own
+    run-time embeddings on the shared stills and obama.mp4 (``training/embedding_check.py``, as the tests)."""
+    root = str(Path(__file__).resolve().parents[2] / "training")
+    sys.path.insert(0, root)
+    try:
+        import embedding_check as check  # noqa: PLC0415
+        from .. import runtime  # noqa: PLC0415
+        model = runtime.MODELS_DIR / "face_embedding.onnx"
+        return {"dlib": check.dlib_agreement(media, model), "verification": check.verification(
+            check.mimic_faces(media, check.pictures(media)))}
+    finally:
+        sys.path.remove(root)
+
+
 def end_to_end(clip: Path):
     from ..tracking.pipeline import RunStats, track_video
     run = RunStats()
@@ -198,7 +215,7 @@ def _ok(flag: bool) -> str:
     return "pass" if flag else "FAIL"
 
 
-def report(t: dict, vis_rows: list, cost: dict | None, run, clip: str = CLIP) -> str:
+def report(t: dict, vis_rows: list, cost: dict | None, run, clip: str = CLIP, identity: dict | None = None) -> str:
     import platform
     from .benchmark import _cpus, _ort_version
     L = ["<!-- faces -->", "## Many faces, one cast (`python cli.py bench-faces`)", "",
@@ -233,6 +250,16 @@ def report(t: dict, vis_rows: list, cost: dict | None, run, clip: str = CLIP) ->
         ("turned-head tracks: hidden eye's blink within 0.1 of the visible eye's (every frame)",
          f"max {vis_max:.3f} over {len(turned)} tracks", bench_visibility.gate_ok(vis_rows)),
     ]
+    if identity:
+        d, v = identity["dlib"], identity["verification"]
+        gates.append(("converted embedding vs dlib: max difference ≤ 1e-4",
+                      f"{d['max_diff']:.1e} over {d['chips']} chips" if isinstance(d, dict) else f"not measured: {d}",
+                      isinstance(d, dict) and d["max_diff"] <= 1e-4))
+        gates.append(("same / different person on the stills and obama.mp4, separated with margin",
+                      f"same max {v['same_max'][0]:.3f} ({v['same_max'][1]} / {v['same_max'][2]}), different min "
+                      f"{v['different_min'][0]:.3f} ({v['different_min'][1]} / {v['different_min'][2]}): margin "
+                      f"{v['margin']:.3f}; obama.jpg–biden.jpg {v['obama_biden']:.3f}, obama.jpg–obama.mp4 "
+                      f"{v['obama_video'][0]:.3f}–{v['obama_video'][1]:.3f}", v["margin"] >= 0.15))
     if cost:
         gates.append((f"cost per extra face ≤ {EXTRA_FACE_MS:g} ms a frame (landmarks + estimator)",
                       f"{cost['extra_ms']:.1f} ms", cost["extra_ms"] <= EXTRA_FACE_MS))
@@ -285,7 +312,9 @@ def main(args) -> int:
     if aud and not getattr(args, "no_cost", False):
         print("measuring the cost per face on the audience shot ...", file=sys.stderr)
         cost = measure_cost(clip, aud)
-    section = report(t, vis_rows, cost, run, clip.name)
+    print("measuring the identity embedding ...", file=sys.stderr)
+    identity = measure_identity(Path(args.media))
+    section = report(t, vis_rows, cost, run, clip.name, identity)
     print(section)
     write_section(Path(args.write), section, tag="faces")
     print(f"wrote {args.write}", file=sys.stderr)

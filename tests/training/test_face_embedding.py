@@ -10,11 +10,9 @@ and different-person distances over the stills and the clip, separated with a ma
 """
 from __future__ import annotations
 
-import itertools
 import sys
 from pathlib import Path
 
-import cv2
 import numpy as np
 import pytest
 
@@ -26,14 +24,10 @@ from support import need  # noqa: E402
 
 ort = pytest.importorskip("onnxruntime")
 
-DAT = "dlib_face_recognition_resnet_model_v1.dat"
-SHAPE_5 = "shape_predictor_5_face_landmarks.dat"
+import embedding_check as check  # noqa: E402
+
+DAT, SHAPE_5, PEOPLE, VIDEO = check.DAT, check.SHAPE_5, check.PEOPLE, check.VIDEO
 TOLERANCE = 1e-4                      # max |onnx - dlib| over every descriptor value
-# people on the shared stills, faces in left-to-right order (as the photos show them)
-PEOPLE = {"obama.jpg": ["obama"], "biden.jpg": ["biden"], "two_people.jpg": ["obama", "biden"],
-          "trump_hillary.jpg": ["trump", "clinton"], "emma_input.jpg": ["emma", "emma", "emma"],
-          "JianzhuGuo.jpg": ["guo"]}
-VIDEO, VIDEO_STEP = "obama.mp4", 9    # obama.mp4 frames 0, 9, ..., 54: Obama
 MIN_MARGIN = 0.15                     # min different-person distance - max same-person distance
 
 
@@ -61,28 +55,15 @@ def session(converted):
     return ort.InferenceSession(str(converted), opts, providers=["CPUExecutionProvider"])
 
 
-def _onnx_embed(session, chips_rgb) -> np.ndarray:
-    return session.run(None, {"image": np.asarray(chips_rgb, np.float32)})[0]
+_onnx_embed = check.onnx_embed
 
 
 @pytest.fixture(scope="module")
 def pictures(media) -> list[tuple[str, np.ndarray]]:
-    """(name, BGR image): the stills, then every VIDEO_STEP-th frame of obama.mp4."""
-    out = []
-    for name in PEOPLE:
-        bgr = cv2.imread(str(need(media / name, "a shared test photo")))
-        assert bgr is not None, name
-        out.append((name, bgr))
-    cap = cv2.VideoCapture(str(need(media / VIDEO, "the shared test clip")))
-    index = 0
-    while True:
-        ok, bgr = cap.read()
-        if not ok:
-            break
-        if index % VIDEO_STEP == 0:
-            out.append((f"{VIDEO}#{index}", bgr))
-        index += 1
-    cap.release()
+    """(name, BGR image): the stills, then every 9th frame of obama.mp4."""
+    for name in list(PEOPLE) + [VIDEO]:
+        need(media / name, "a shared test photo or clip")
+    out = check.pictures(media)
     assert len(out) == len(PEOPLE) + 7, [n for n, _ in out]
     return out
 
@@ -90,22 +71,7 @@ def pictures(media) -> list[tuple[str, np.ndarray]]:
 @pytest.fixture(scope="module")
 def dlib_faces(dlib, sources, pictures) -> list[dict]:
     """Every face dlib finds: its 5 points, dlib's chip and dlib's descriptor (aligned-chip and whole-image)."""
-    detector = dlib.get_frontal_face_detector()
-    shape_predictor = dlib.shape_predictor(str(SOURCES / SHAPE_5))
-    recogniser = dlib.face_recognition_model_v1(str(SOURCES / DAT))
-    faces = []
-    for name, bgr in pictures:
-        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-        for rect in sorted(detector(rgb, 0), key=lambda r: r.left()):
-            shape = shape_predictor(rgb, rect)
-            chip = dlib.get_face_chip(rgb, shape, size=150, padding=0.25)
-            faces.append({
-                "name": name, "rgb": rgb,
-                "points": np.array([[shape.part(i).x, shape.part(i).y] for i in range(5)], np.float64),
-                "chip": chip,
-                "descriptor": np.array(recogniser.compute_face_descriptor(chip, 0)),
-                "descriptor_image": np.array(recogniser.compute_face_descriptor(rgb, shape, 0)),
-            })
+    faces = check.dlib_faces(dlib, pictures, SOURCES)
     assert len(faces) >= 15, len(faces)
     return faces
 
@@ -179,28 +145,7 @@ def test_chip_geometry_matches_dlib(session, dlib_faces):
 @pytest.fixture(scope="module")
 def mimic_faces(media, models_dir, pictures) -> list[dict]:
     """Every face Mimic's tracker finds on the pictures, with its run-time embedding."""
-    from mimic.addon import track_video
-    from mimic.addon.tracking.identity import FaceEmbedder
-    embedder = FaceEmbedder()
-    video = track_video(media / VIDEO)
-    assert len(video.tracks) == 1
-    track = video.tracks[0]
-    faces = []
-    for name, bgr in pictures:
-        if "#" in name:
-            rows = np.flatnonzero(track.frames == int(name.split("#")[1]))
-            assert len(rows) == 1, name
-            landmarks = [track.landmarks[rows[0]]]
-            people = ["obama"]
-        else:
-            landmarks = sorted((t.landmarks[0] for t in track_video(media / name).tracks),
-                               key=lambda lms: float(lms[:, 0].mean()))
-            people = PEOPLE[name]
-        assert len(landmarks) == len(people), (name, len(landmarks))
-        emb = embedder.embed_many(bgr, landmarks)
-        for lms, person, e in zip(landmarks, people, emb):
-            faces.append({"name": name, "person": person, "landmarks": lms, "embedding": e})
-    return faces
+    return check.mimic_faces(media, pictures)
 
 
 def test_mediapipe_alignment_close_to_dlib(dlib_faces, mimic_faces):
@@ -222,25 +167,14 @@ def test_mediapipe_alignment_close_to_dlib(dlib_faces, mimic_faces):
     assert np.mean(dist) < 0.15 and max(dist) < 0.45
 
 
-def _separation(faces: list[dict], key: str = "embedding") -> tuple[list, list]:
-    same, diff = [], []
-    for a, b in itertools.combinations(faces, 2):
-        d = float(np.linalg.norm(a[key] - b[key]))
-        (same if a["person"] == b["person"] else diff).append((d, a["name"], b["name"]))
-    return sorted(same), sorted(diff)
-
-
 def test_verification_separates_people(mimic_faces):
     from mimic.addon.tracking.identity import SAME_PERSON_DISTANCE
-    same, diff = _separation(mimic_faces)
-    by = {m["name"]: m["embedding"] for m in mimic_faces if m["name"] in ("obama.jpg", "biden.jpg")}
-    video = [m["embedding"] for m in mimic_faces if m["name"].startswith(VIDEO)]
-    to_video = np.linalg.norm(np.stack(video) - by["obama.jpg"], axis=1)
-    print(f"\nverification ({len(mimic_faces)} faces, {len(same)} same-person / {len(diff)} different pairs): "
-          f"same max {same[-1][0]:.3f} ({same[-1][1]} / {same[-1][2]}), different min {diff[0][0]:.3f} "
-          f"({diff[0][1]} / {diff[0][2]}), margin {diff[0][0] - same[-1][0]:.3f}; obama.jpg-biden.jpg "
-          f"{np.linalg.norm(by['obama.jpg'] - by['biden.jpg']):.3f}, obama.jpg-obama.mp4 "
-          f"{to_video.min():.3f}..{to_video.max():.3f}")
-    assert same[-1][0] < SAME_PERSON_DISTANCE <= diff[0][0]
-    assert diff[0][0] - same[-1][0] >= MIN_MARGIN
-    assert to_video.max() < 0.5 and np.linalg.norm(by["obama.jpg"] - by["biden.jpg"]) > 0.7
+    v = check.verification(mimic_faces)
+    same, diff = v["same_max"], v["different_min"]
+    print(f"\nverification ({v['faces']} faces, {v['same_pairs']} same-person / {v['different_pairs']} different "
+          f"pairs): same max {same[0]:.3f} ({same[1]} / {same[2]}), different min {diff[0]:.3f} ({diff[1]} / "
+          f"{diff[2]}), margin {v['margin']:.3f}; obama.jpg-biden.jpg {v['obama_biden']:.3f}, obama.jpg-obama.mp4 "
+          f"{v['obama_video'][0]:.3f}..{v['obama_video'][1]:.3f}")
+    assert same[0] < SAME_PERSON_DISTANCE <= diff[0]
+    assert v["margin"] >= MIN_MARGIN
+    assert v["obama_video"][1] < 0.5 and v["obama_biden"] > 0.7
