@@ -125,9 +125,12 @@ def _frames(clip: Path, first: int, last: int) -> list[np.ndarray]:
     return out
 
 
-def _track_frames(frames, max_faces: int) -> dict:
+def _track_frames(frames, max_faces: int, follow_threads: int | None = None) -> dict:
     from ..tracking.tracker import FaceTracker, TrackerOptions
-    tracker = FaceTracker(options=TrackerOptions(max_faces=max_faces))
+    opts = TrackerOptions(max_faces=max_faces)
+    if follow_threads is not None:
+        opts.follow_threads = follow_threads
+    tracker = FaceTracker(options=opts)
     t0 = time.perf_counter()
     for i, image in enumerate(frames):
         tracker.update(i, image, cut=i == 0)
@@ -177,15 +180,17 @@ def peer(frames) -> dict | str:
 
 def measure_cost(clip: Path, shot: tuple[int, int]) -> dict:
     frames = _frames(clip, *shot)
-    runs = {1: [], 8: []}
+    configs = {"one": (1, None), "all": (8, None), "serial": (8, 1)}     # (max faces, follow threads)
+    runs = {k: [] for k in configs}
     for _ in range(REPEATS):
-        for n in runs:
-            runs[n].append(_track_frames(frames, n))
-    best = {n: min(rs, key=lambda r: r["wall_ms"]) for n, rs in runs.items()}
-    one, many = best[1], best[8]
+        for k, (n, threads) in configs.items():
+            runs[k].append(_track_frames(frames, n, threads))
+    best = {k: min(rs, key=lambda r: r["wall_ms"]) for k, rs in runs.items()}
+    one, many, serial = best["one"], best["all"], best["serial"]
     extra = (many["wall_ms"] - one["wall_ms"]) / max(many["faces"] - one["faces"], 1e-9)
-    return {"frames": len(frames), "one": one, "all": many, "extra_ms": extra, "stages": stage_ms(frames),
-            "peer": peer(frames)}
+    extra_serial = (serial["wall_ms"] - one["wall_ms"]) / max(serial["faces"] - one["faces"], 1e-9)
+    return {"frames": len(frames), "one": one, "all": many, "serial": serial, "extra_ms": extra,
+            "extra_serial_ms": extra_serial, "stages": stage_ms(frames), "peer": peer(frames)}
 
 
 def measure_identity(media: Path) -> dict:
@@ -271,12 +276,14 @@ def report(t: dict, vis_rows: list, cost: dict | None, run, clip: str = CLIP, id
               f"{REPEATS}, one face vs every face, side by side):", "",
               "| run | ms / frame | faces / frame | landmark runs / face-frame | detector frames | frames/s |",
               "|---|---:|---:|---:|---:|---:|"]
-        for name, r in (("at most 1 face", one), ("every face (max 8)", many)):
+        for name, r in (("at most 1 face", one), ("every face (max 8), two followed at once", many),
+                        ("every face, followed one at a time", cost["serial"])):
             L.append(f"| {name} | {r['wall_ms']:.1f} | {r['faces']:.2f} | "
                      f"{r['landmark_runs'] / max(r['face_frames'], 1):.2f} | {r['detector_frames']} | "
                      f"{1000 / r['wall_ms']:.0f} |")
         L += ["", f"Each extra face: **{cost['extra_ms']:.1f} ms** a frame ({many['wall_ms'] / one['wall_ms']:.2f}× the "
-              f"one-face run for {many['faces'] / max(one['faces'], 1e-9):.2f}× the faces). Stage figures alone, "
+              f"one-face run for {many['faces'] / max(one['faces'], 1e-9):.2f}× the faces; "
+              f"{cost['extra_serial_ms']:.1f} ms with the faces followed one at a time). Stage figures alone, "
               f"single thread, {st['samples']} audience faces: one landmark-model run {st['landmarks']:.2f} ms, "
               f"coefficient estimator {st['estimator']:.2f} ms, head pose {st['pose']:.2f} ms: a face costs at least "
               f"{st['landmarks'] + st['estimator'] + st['pose']:.2f} ms before any retry (near-profile faces need "

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import mmap
 import tempfile
+import threading
 import time
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -40,6 +41,7 @@ class TrackerOptions:
     min_face_px: float = 24.0        # ignore faces smaller than this (landmark box side)
     max_gap: int = 15                # frames a lost face may be missing and keep its id
     dormant_interval: int = 2        # frames between detector runs while a face of the shot is lost
+    follow_threads: int = 2          # landmark-model runs at once when following several faces (1: one by one)
     retry_interval: int = 8          # frames before a detector box that failed every crop gets them all again
     revive_iou: float = 0.3
     duplicate_iou: float = 0.5
@@ -201,6 +203,10 @@ class FaceTracker:
         # head pose and coefficients need nothing from later frames: a worker thread computes them
         # while the main thread runs the next frame's landmarks (bounded queue, results kept in order)
         self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mimic-estimate")
+        self._follow_pool = (ThreadPoolExecutor(max_workers=self.opt.follow_threads - 1,
+                                                thread_name_prefix="mimic-follow")
+                             if self.opt.follow_threads > 1 else None)
+        self._stats_lock = threading.Lock()
         self._pending: deque = deque()
         # told each face once its head pose is known, and each track's end (main thread): an object with
         # ``face(track_id, frame, box, presence, rotation, image, landmarks)`` and ``end(track_id)``, e.g. the
@@ -269,11 +275,22 @@ class FaceTracker:
         self.stats.seconds["detect"] += time.perf_counter() - t0
         return found
 
+    def _follow_fit(self, image: np.ndarray, tid: int):
+        """(crop from the previous landmarks, ``_fit`` result) of live track ``tid`` (reads its state only)."""
+        live = self.live[tid]
+        base = roi_mod.from_landmarks(live.landmarks)
+        # a near-profile face is often confirmed only in the crop that worked last frame or in an
+        # upright one: its landmarks' own crop drifts off it
+        return base, self._fit(image, base, first=[roi_mod.adjusted(base, *live.adjust), live.roi],
+                               extra=roi_mod.upright(roi_mod.landmark_box(live.landmarks)),
+                               size=roi_mod.box_side(roi_mod.landmark_box(live.landmarks)))
+
     def _landmarks(self, image, roi):
         t0 = time.perf_counter()
         res = self.landmarker(image, roi)
-        self.stats.seconds["landmarks"] += time.perf_counter() - t0
-        self.stats.landmark_runs += 1
+        with self._stats_lock:
+            self.stats.seconds["landmarks"] += time.perf_counter() - t0
+            self.stats.landmark_runs += 1
         return res
 
     def _fit(self, image: np.ndarray, roi: roi_mod.Roi, search: bool = True, first: list[roi_mod.Roi] = (),
@@ -318,14 +335,23 @@ class FaceTracker:
         # 1. follow tracked faces from their previous landmarks
         # per track id: (landmarks, presence, crop)
         seen: dict[int, tuple[np.ndarray, float, roi_mod.Roi]] = {}
-        for tid in assoc.live_ids():
+        ids = assoc.live_ids()
+        # the faces are independent here: with several, the landmark model runs on two of them at once
+        # (onnxruntime releases the GIL), the association below stays in order on this thread
+        if len(ids) > 1 and self._follow_pool is not None:
+            n = min(self.opt.follow_threads, len(ids))        # ids[k::n]: this thread takes k = 0
+
+            def share(k):
+                return {tid: self._follow_fit(image, tid) for tid in ids[k::n]}
+            jobs = [self._follow_pool.submit(share, k) for k in range(1, n)]
+            done = share(0)
+            for j in jobs:
+                done.update(j.result())
+            fits = [done[tid] for tid in ids]
+        else:
+            fits = [self._follow_fit(image, tid) for tid in ids]
+        for tid, (base, fit) in zip(ids, fits):
             live = self.live[tid]
-            base = roi_mod.from_landmarks(live.landmarks)
-            # a near-profile face is often confirmed only in the crop that worked last frame or in an
-            # upright one: its landmarks' own crop drifts off it
-            fit = self._fit(image, base, first=[roi_mod.adjusted(base, *live.adjust), live.roi],
-                            extra=roi_mod.upright(roi_mod.landmark_box(live.landmarks)),
-                            size=roi_mod.box_side(roi_mod.landmark_box(live.landmarks)))
             if fit is not None:
                 live.adjust, live.roi = roi_mod.relation(base, fit[1]), fit[1]
                 lms = fit[0].landmarks
@@ -417,6 +443,8 @@ class FaceTracker:
         for tid in self.assoc.end_all():
             self._end(tid)
         self._worker.shutdown(wait=True)
+        if self._follow_pool is not None:
+            self._follow_pool.shutdown(wait=True)
         tracks = []
         for t in sorted(self.finished, key=lambda t: t.id):
             if self.fragment(t):

@@ -377,3 +377,14 @@ def test_a_box_that_failed_every_crop_gets_two_crops_until_the_retry_interval():
 def roi_variants():
     from mimic.addon.tracking import roi as roi_mod
     return roi_mod.variants(roi_mod.Roi(0, 0, 1, 0))
+
+
+def test_following_faces_two_at_a_time_gives_the_same_tracks_as_one_by_one():
+    C, D = box(100, 250, 60), box(400, 260, 50)
+    script = [[A, B, C, D]] * 6 + [[A, C, D]] * 3 + [[A, B, C, D]] * 8
+    out = {}
+    for threads in (1, 2, 3):
+        world = World(script)
+        tracks = _drive(_tracker(world, follow_threads=threads), world)
+        out[threads] = [(t.id, t.frames.tolist(), t.box.tolist()) for t in tracks]
+    assert out[1] == out[2] == out[3] and len(out[1]) == 4
