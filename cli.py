@@ -89,6 +89,23 @@ def method_options(args, core) -> dict:
     return cls.settings(given)
 
 
+MEDIA_DIR = HERE.parent / "shared" / "data" / "media"
+CHARACTERS_DIR = HERE.parent / "shared" / "data" / "characters"
+BENCHMARKS_MD = HERE / "docs" / "benchmarks.md"
+
+
+def _bench(sub, name: str, help: str, description: str, *, media: str = "", characters: str = ""):
+    """A benchmark command's parser with ``--write`` (docs/benchmarks.md) and, when their help is given,
+    ``--media`` / ``--characters`` defaulting to the shared data's folders."""
+    p = sub.add_parser(name, help=help, description=description)
+    if media:
+        p.add_argument("--media", default=str(MEDIA_DIR), help=media)
+    if characters:
+        p.add_argument("--characters", default=str(CHARACTERS_DIR), help=characters)
+    p.add_argument("--write", default=str(BENCHMARKS_MD), help="markdown file to update")
+    return p
+
+
 def add_character_parser(sub, core) -> None:
     """``character prepare | train | landmarks | posmap``: a learned method's per-character set-up, headless."""
     c = sub.add_parser("character", help="prepare a character for --method exprgen: landmarks, pose library, model",
@@ -267,70 +284,56 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--report", help="REPORT.json: per target the channels and frames keyed, unmatched channels, "
                                     "frames with no face")
 
-    b = sub.add_parser("bench", help="speed benchmark: per-stage ms/frame and end-to-end frames/s",
-                       description="Measure pipeline speed on the shared clips and write docs/benchmarks.md.")
-    b.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"),
-                   help="folder with obama.mp4 (default ../shared/data/media)")
+    b = _bench(sub, "bench", "speed benchmark: per-stage ms/frame and end-to-end frames/s",
+               "Measure pipeline speed on the shared clips and write docs/benchmarks.md.",
+               media="folder with obama.mp4 (default ../shared/data/media)")
     b.add_argument("--frames", type=int, default=600, help="length of the looped benchmark clip (default 600)")
-    b.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
-    a = sub.add_parser("bench-accuracy", help="coefficient accuracy: mimic vs mediapipe (val renders, real clips)",
-                       description="Score the estimators on the held-out ICT val renders and the shared clips; "
-                                   "write docs/benchmarks.md (training/bench_accuracy.py).")
+    a = _bench(sub, "bench-accuracy", "coefficient accuracy: mimic vs mediapipe (val renders, real clips)",
+               "Score the estimators on the held-out ICT val renders and the shared clips; write docs/benchmarks.md "
+               "(training/bench_accuracy.py).", media="folder with the clips")
     a.add_argument("--val", default=str(HERE / ".cache" / "ict_renders" / "val.npz"), help="collected val renders")
-    a.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clips")
-    a.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
-    e = sub.add_parser("bench-exprgen", help="ExprGen / C-MLP on name-blind characters vs arkit (docs/benchmarks.md)",
-                       description="Drive name-blind copies of the shared characters from the shared clips with "
-                                   "exprgen and compare with arkit on the original names (training/bench_exprgen.py).")
-    e.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clips")
-    e.add_argument("--characters", default=str(HERE.parent / "shared" / "data" / "characters"),
-                   help="folder with the character .blend files")
+    e = _bench(sub, "bench-exprgen", "ExprGen / C-MLP on name-blind characters vs arkit (docs/benchmarks.md)",
+               "Drive name-blind copies of the shared characters from the shared clips with exprgen and compare with "
+               "arkit on the original names (training/bench_exprgen.py).", media="folder with the clips",
+               characters="folder with the character .blend files")
     e.add_argument("--cache", default=str(HERE / ".cache" / "bench" / "exprgen_cache"),
                    help="fresh cache folder for the pose libraries and models (emptied per character)")
     e.add_argument("--samples", type=int, default=None, help="library mixtures (default: the method's)")
-    e.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
-    bb = sub.add_parser("bench-batch", help="long (30 min 1080p) and 4K clips, and a 50-shot batch: memory and "
-                                            "throughput, 1 vs 2 jobs (docs/benchmarks.md)",
-                        description="Track a looped N-minute 1080p clip, a 1-minute one and a 4K one, and run a shot "
-                                    "list with --jobs 1 and 2, sampling memory from /proc; write the long and batch "
-                                    "sections of docs/benchmarks.md (addon/dev/bench_batch.py). Takes long at full size.")
+    bb = _bench(sub, "bench-batch", "long (30 min 1080p) and 4K clips, and a 50-shot batch: memory and throughput, "
+                                    "1 vs 2 jobs (docs/benchmarks.md)",
+                "Track a looped N-minute 1080p clip, a 1-minute one and a 4K one, and run a shot list with --jobs 1 "
+                "and 2, sampling memory from /proc; write the long and batch sections of docs/benchmarks.md "
+                "(addon/dev/bench_batch.py). Takes long at full size.", media="folder with obama.mp4",
+                characters="folder with the character .blend files")
     bb.add_argument("--minutes", type=float, default=30, help="length of the long 1080p clip (default 30)")
     bb.add_argument("--shots", type=int, default=50, help="rows of the batch's shot list (default 50)")
     bb.add_argument("--shot-seconds", type=float, default=10, help="length of each batch clip (default 10 s)")
     bb.add_argument("--uhd-seconds", type=float, default=20, help="length of the 4K clip (default 20 s)")
     bb.add_argument("--parts", nargs="+", choices=("long", "4k", "batch"), default=["long", "4k", "batch"],
                     help="what to measure (default all; long and 4k also track the 1-minute clip)")
-    bb.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with obama.mp4")
-    bb.add_argument("--characters", default=str(HERE.parent / "shared" / "data" / "characters"),
-                    help="folder with the character .blend files")
     bb.add_argument("--work", default=str(HERE / ".cache" / "bench" / "long"), help="where the clips and runs go")
     bb.add_argument("--keep", action="store_true", help="keep the long clip and its tracks afterwards")
     bb.add_argument("--interval", type=float, default=0.25, help="memory sampling period in seconds (default 0.25)")
     bb.add_argument("--json", default=None, help="raw figures (default WORK/bench_batch.json)")
     bb.add_argument("--from-json", default=None, metavar="RAW.json",
                     help="measure nothing: rewrite the sections from an earlier run's raw figures")
-    bb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
-    v = sub.add_parser("bench-visibility", help="hidden eye / mouth side on the hamilton clip: blink asymmetry "
-                                               "before / after, frames inferred (docs/benchmarks.md)",
-                       description="Track short_hamilton_clip.mp4 (or read --tracks) and measure, per shot and track, "
-                                   "the visibility rule (addon/tracking/visibility.py); write docs/benchmarks.md.")
-    v.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clip")
+    v = _bench(sub, "bench-visibility", "hidden eye / mouth side on the hamilton clip: blink asymmetry before / "
+                                        "after, frames inferred (docs/benchmarks.md)",
+               "Track short_hamilton_clip.mp4 (or read --tracks) and measure, per shot and track, the visibility rule "
+               "(addon/tracking/visibility.py); write docs/benchmarks.md.", media="folder with the clip")
     v.add_argument("--tracks", default=None, help="TRACKS.json of the clip from 'track' (skips tracking)")
-    v.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
-    fb = sub.add_parser("bench-faces", help="many faces on the hamilton clip: tracks, people, the audience shot, cost "
-                                            "per extra face vs one face and vs MediaPipe (docs/benchmarks.md)",
-                        description="Track short_hamilton_clip.mp4 and measure issue 11's gates: fragments, the "
-                                    "performer as one person, people on the audience shot, the hidden eye, and the "
-                                    "cost of each extra face beside a one-face run and MediaPipe's Face Landmarker "
-                                    "(addon/dev/bench_faces.py); write docs/benchmarks.md.")
-    fb.add_argument("--media", default=str(HERE.parent / "shared" / "data" / "media"), help="folder with the clip")
+    fb = _bench(sub, "bench-faces", "many faces on the hamilton clip: tracks, people, the audience shot, cost per "
+                                    "extra face vs one face and vs MediaPipe (docs/benchmarks.md)",
+                "Track short_hamilton_clip.mp4 and measure issue 11's gates: fragments, the performer as one person, "
+                "people on the audience shot, the hidden eye, identity, and the cost of each extra face beside a "
+                "one-face run and MediaPipe's Face Landmarker (addon/dev/bench_faces.py); write docs/benchmarks.md.",
+                media="folder with the clips and stills")
     fb.add_argument("--no-cost", action="store_true", help="skip the cost runs (tracks and people only)")
-    fb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
 
     cgb = sub.add_parser("bench-cyclegan", help="a trained cyclegan model against issue 10's gates (docs/benchmarks.md)",
                          description="Mouth opening on the output mesh vs the human's inner-lip gap, each eyelid vs the "
@@ -341,16 +344,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="clip for the mouth (default the shared obama.mp4)")
     cgb.add_argument("--eyes-video", default=str(HERE.parent / "shared" / "data" / "media" / "short_hamilton_clip.mp4"),
                      help="clip for the eyes (default the shared hamilton clip; '' for none)")
-    cgb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
-    pmb = sub.add_parser("bench-posmap", help="position-map round trip on every shared character (issue 10; "
-                                             "docs/benchmarks.md)",
-                         description="Every shared character's mesh -> UV position map -> mesh: the round-trip error "
-                                     "over the neutral and each shape key at full strength, layout and timings "
-                                     "(addon/dev/bench_posmap.py); writes docs/benchmarks.md.")
-    pmb.add_argument("--characters", default=str(HERE.parent / "shared" / "data" / "characters"),
-                     help="folder with the character .blend files and characters.json")
+    cgb.add_argument("--write", default=str(BENCHMARKS_MD), help="markdown file to update")
+    pmb = _bench(sub, "bench-posmap", "position-map round trip on every shared character (issue 10; "
+                                      "docs/benchmarks.md)",
+                 "Every shared character's mesh -> UV position map -> mesh: the round-trip error over the neutral and "
+                 "each shape key at full strength, layout and timings (addon/dev/bench_posmap.py); writes "
+                 "docs/benchmarks.md.", characters="folder with the character .blend files and characters.json")
     pmb.add_argument("--size", type=int, default=128, help="map size in pixels (default 128, the gate's)")
-    pmb.add_argument("--write", default=str(HERE / "docs" / "benchmarks.md"), help="markdown file to update")
     pmb.add_argument("--picture", default="koala", metavar="CHARACTER",
                      help="render this character's maps to --picture-out (default koala; '' for none)")
     pmb.add_argument("--picture-out", default=str(HERE / "docs" / "img" / "posmap_koala.png"), metavar="PNG")
@@ -691,6 +691,8 @@ def _summary(name: str, rep: dict) -> None:
               for side, runs in ((rep.get("visibility") or {}).get("inferred") or {}).items() if runs]
     if hidden:                                    # frames whose values came from the side the camera saw
         tail += f"; hidden side inferred: {'; '.join(hidden)}"
+    if rep.get("mesh_cache"):
+        tail += f"; mesh cache {Path(rep['mesh_cache']['file']).name} ({rep['mesh_cache']['frames']} frames)"
     print(f"  {name}: {len(rep['channels_keyed'])} channels, {rep['frames_keyed']} frames, {rep['keys']} keys{tail}",
           file=sys.stderr)
 
@@ -858,7 +860,7 @@ def cmd_retarget(mimic, args) -> int:
                                method_options=settings, filter=args.filter, frame_offset=args.frame_offset,
                                reduce=args.reduce, filter_strength=args.filter_strength,
                                timecode_start=args.timecode_start, take=take, replace=args.replace_take,
-                               frame_range=frame_range, visibility=args.visibility)
+                               frame_range=frame_range, visibility=args.visibility, blend_path=out.absolute())
         except InputError as exc:                 # e.g. a --face track id the clip lacks: bake the rest
             if len(pairs) + len(skipped) == 1:
                 raise

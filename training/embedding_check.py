@@ -31,16 +31,9 @@ def pictures(media: Path) -> list[tuple[str, np.ndarray]]:
         if bgr is None:
             raise FileNotFoundError(media / name)
         out.append((name, bgr))
-    cap = cv2.VideoCapture(str(media / VIDEO))
-    index = 0
-    while True:
-        ok, bgr = cap.read()
-        if not ok:
-            break
-        if index % VIDEO_STEP == 0:
-            out.append((f"{VIDEO}#{index}", bgr))
-        index += 1
-    cap.release()
+    from mimic.addon.io.video import open_source
+    out += [(f"{VIDEO}#{f.index}", f.image) for f in open_source(media / VIDEO).iter_frames()
+            if f.index % VIDEO_STEP == 0]
     return out
 
 
