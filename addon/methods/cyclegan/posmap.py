@@ -20,13 +20,16 @@ Both directions are exact samplings of the piecewise-linear surface:
 - **vertex ← map**: each vertex is a bilinear lookup at its own corner's map UV. A vertex on a seam
   has one UV per chart it touches; it is read in each and the lookups are averaged, weighted by each
   chart's texel density there (texels per unit of surface area). A lookup never mixes in texels of
-  another sheet of surface: a texel counts only if its triangle is in the vertex's chart and, for a
-  texel inside the chart, the straight UV segment to it crosses no border edge of the chart (the
-  two lips or eyelids, cut apart in UV but less than a texel apart, stay apart), or, for a texel
-  of the extrapolated margin, its triangle touches the vertex's one-ring; the bilinear weights of
-  the texels that count are renormalised. A vertex no triangle uses follows its nearest vertex.
+  another sheet of surface: a texel counts only if its triangle is in the vertex's chart and the
+  straight UV segment from the vertex to that triangle (to a point just inside it next to the texel
+  centre) crosses no border edge of the chart (the two lips or eyelids, cut apart in UV but less
+  than a texel apart, stay apart). A lookup that loses more than ``EXTRAPOLATE_ABOVE`` of its
+  bilinear weight so (beside a slit or a chart's edge) is not renormalised, which would hold the
+  value constant across the lost part of the texel, but spread over the reachable texels of the
+  4×4 block around it with weights that still reproduce any affine field exactly (linear
+  extrapolation from its own side). A vertex no triangle uses follows its nearest vertex.
 
-Both directions are fixed sparse linear maps (3 weights per texel, at most 4 per lookup),
+Both directions are fixed sparse linear maps (3 weights per texel, 4 per lookup, up to 16 beside a border),
 precomputed once per character: ``encode`` is one gather, ``decode`` one scatter-add.
 
 **Layout** (``make_layout``): the mesh's UV layer is used as it is only when, at the map size, its
@@ -39,9 +42,11 @@ the other way). Every chart keeps its shape, is scaled to its need, rotated to i
 rectangle and packed (a shelf packer gives a first scale; a raster packer of the charts' own
 footprints, largest first, then a larger one by bisection), ``GUTTER`` texels apart and at least
 ``MIN_CHART_PX`` long. Given poses, the charts whose vertices come back worst then get more texels
-(up to ``REFINE_STEPS`` re-packings, the best kept), and the vertices still worst are moved onto
-the nearest texel centre where that folds none of their triangles (read back exactly). A mesh with
-no UV layer gets a **box projection**: its triangles are grouped by the axis their normal points
+(up to ``REFINE_STEPS`` re-packings, the best kept), and the vertices still worse than
+``SNAP_ABOVE`` are moved onto texel centres (read back exactly), each move dragging the chart
+around it along with a smooth falloff that cannot fold a triangle, in up to ``SNAP_ROUNDS`` rounds
+(a round is kept only if the worst vertex improves; moves that made their neighbours worse are not
+tried again). A mesh with no UV layer gets a **box projection**: its triangles are grouped by the axis their normal points
 along most (±X, ±Y, ±Z), each edge-connected group (after welding vertices at one position) is a
 chart projected along that axis (one-to-one locally, as every normal in it has a positive component
 along the axis), packed the same way.
@@ -64,9 +69,13 @@ MIN_CHART_PX = 3.0    # texels: the shortest a chart's longest side may be
 REFINE_STEPS = 3      # re-packings that give the worst charts more texels
 REFINE_TARGET = 0.007 # of the bounding-box diagonal: charts worse than this over the poses get more texels
 SNAP_ABOVE = 0.004    # of the diagonal: vertices worse than this over the poses move onto a texel centre
+SNAP_ROUNDS = 3       # rounds of such moves (each kept only if the worst vertex improves)
+SNAP_REACH = 3.0      # texels: how far a move drags the chart around the vertex (a smooth falloff)
+EXTRAPOLATE_ABOVE = 0.05  # bilinear weight a lookup may lose to a border before it is extrapolated linearly
 FLOOR = 0.1           # a chart's density never below this × the most moving one's
-GUTTER = 3.0          # texels between re-packed charts (> 2: no lookup reads another chart's margin)
+GUTTER = 2.0          # texels between re-packed charts (a lookup never reads another chart's texels anyway)
 VALUES = ("displacement", "position")
+EQ_FLOOR = 0.05
 _CHUNK = 3_000_000    # rasterizer candidates per batch (memory bound: ~100 bytes each)
 
 
@@ -620,54 +629,71 @@ def box_projection(mesh: MeshArrays):
     return uv, chart
 
 
-def _snap(mesh: MeshArrays, tri_uv: np.ndarray, chart: np.ndarray, size: int, poses: np.ndarray, worst: float):
-    """Move the map UV of the vertices that come back worst onto the nearest free texel centre, where
-    that folds none of their triangles: a lookup at a texel centre reads that texel alone, and that
-    texel holds the vertex's own value, so the vertex comes back exactly. Kept only if the worst
-    error over ``poses`` drops. Returns (tri_uv, vertices moved)."""
-    codec = PositionMap(mesh, size, layout=Layout(size, tri_uv, chart, "uv-repacked"))
-    err = np.zeros(len(mesh.positions))
-    for pose in poses:
-        err = np.maximum(err, codec.vertex_errors(pose))
-    bad = np.flatnonzero(err > SNAP_ABOVE)
-    if len(bad) == 0:
-        return tri_uv, 0
+def _snap(mesh: MeshArrays, tri_uv: np.ndarray, chart: np.ndarray, size: int, bad: np.ndarray,
+          pinned: np.ndarray | None = None):
+    """Move the map UV of the vertices ``bad`` (worst first) onto a texel centre: a lookup at a
+    texel centre reads that texel alone, and the texel holds the vertex's own value (its centre is
+    the vertex), so the vertex comes back exactly. Each move drags the chart around it along with
+    a smooth falloff, ``o·φ(r/R)`` with ``φ(t) = (1 - t²)²`` (o ≤ 0.71 texel, R ≥ 2|o|: a warp
+    whose Jacobian stays positive, so no triangle folds however small the triangles are), and R
+    shorter than the distance to every vertex already on a texel centre (``pinned``, per corner),
+    which therefore stay. Returns (tri_uv, corners now pinned, vertices moved)."""
     tcv = mesh.triangle_vertices.reshape(-1)
-    flat = tri_uv.reshape(-1, 2).copy()
-    px = uv_to_pixel(flat, size)
-    uvv = uv_vertices(tcv, flat)
-    order = np.argsort(uvv, kind="stable")
-    bounds = np.searchsorted(uvv[order], np.arange(int(uvv.max()) + 2))
-    taken = set(np.unique(np.round(px[np.isin(tcv, bad, invert=True)]).astype(np.int64) @ np.array([1, size])))
+    px = uv_to_pixel(tri_uv.reshape(-1, 2), size)
+    cc = np.repeat(chart, 3)
+    pinned = np.zeros(len(tcv), bool) if pinned is None else pinned.copy()
+    uvv = uv_vertices(tcv, tri_uv.reshape(-1, 2))
+    order = np.argsort(tcv, kind="stable")
+    bounds = np.searchsorted(tcv[order], np.arange(len(mesh.positions) + 1))
+    by_chart = np.argsort(cc, kind="stable")
+    c_bounds = np.searchsorted(cc[by_chart], np.arange(int(chart.max()) + 2))
+    taken = set((np.round(px[pinned]).astype(np.int64) @ np.array([1, size])).tolist())
+    tri_px = px.reshape(-1, 3, 2)
     moved = 0
-    for v in bad[np.argsort(-err[bad])]:
-        for pair in np.unique(uvv[tcv == v]):
-            corners = order[bounds[pair]:bounds[pair + 1]]
-            target = np.round(px[corners[0]])
-            key = int(target[0] + target[1] * size)
-            if key in taken or not (0 <= target[0] < size and 0 <= target[1] < size):
+    for v in bad:
+        mine = order[bounds[v]:bounds[v + 1]]
+        for pair in np.unique(uvv[mine]):
+            corners = mine[uvv[mine] == pair]
+            if pinned[corners].any():
                 continue
-            tris = corners // 3
-            before = _tri_area_2d(uv_to_pixel(flat.reshape(-1, 3, 2)[tris], size))
-            trial = flat.copy()
-            trial[corners] = ((target[0] + 0.5) / size, 1.0 - (target[1] + 0.5) / size)
-            after = _tri_area_2d(uv_to_pixel(trial.reshape(-1, 3, 2)[tris], size))
-            if (np.sign(after) != np.sign(before)).any() or (np.abs(after) < 0.25 * np.abs(before)).any():
-                continue
-            flat = trial
-            px[corners] = target
-            taken.add(key)
-            moved += 1
-    if not moved:
-        return tri_uv, 0
-    out = flat.reshape(-1, 3, 2)
-    codec = PositionMap(mesh, size, layout=Layout(size, out, chart, "uv-repacked"))
-    after = max(float(codec.vertex_errors(pose).max()) for pose in poses)
-    return (out, moved) if after < worst else (tri_uv, 0)
+            here = px[corners[0]].copy()
+            c = cc[corners[0]]
+            cand = np.floor(here) + np.array([[0, 0], [1, 0], [0, 1], [1, 1]])
+            cand = cand[np.argsort(((cand - here) ** 2).sum(axis=1))]
+            pool = by_chart[c_bounds[c]:c_bounds[c + 1]]
+            dist = np.sqrt(((px[pool] - here) ** 2).sum(axis=1))
+            pins = pool[pinned[pool]]
+            room = min(SNAP_REACH, 0.95 * float(np.sqrt(((px[pins] - here) ** 2).sum(axis=1)).min())) if len(pins) \
+                else SNAP_REACH
+            for target in cand:
+                key = int(target[0] + target[1] * size)
+                o = target - here
+                reach = max(2.0 * float(np.hypot(*o)), 1.0)
+                if key in taken or reach > room or not (0 <= target[0] < size and 0 <= target[1] < size):
+                    continue
+                near = pool[dist < room]
+                t = np.clip(dist[dist < room] / room, 0.0, 1.0)
+                shift = o[None, :] * ((1.0 - t * t) ** 2)[:, None]
+                tris = np.unique(near // 3)
+                before = _tri_area_2d(tri_px[tris])
+                trial = px[near] + shift
+                keep = px[near].copy()
+                px[near] = trial
+                px[corners] = target
+                after = _tri_area_2d(tri_px[tris])
+                if (np.sign(after) != np.sign(before)).any():
+                    px[near] = keep                    # cannot happen for a smooth warp; kept as a guard
+                    continue
+                pinned[corners] = True
+                taken.add(key)
+                moved += 1
+                break
+    out = np.stack([(px[:, 0] + 0.5) / size, 1.0 - (px[:, 1] + 0.5) / size], axis=1).reshape(-1, 3, 2)
+    return out, pinned, moved
 
 
-def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float = GUTTER, repack: bool | None = None,
-                poses=None, floor: float = FLOOR, refine: int = REFINE_STEPS) -> Layout:
+def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None = None, repack: bool | None = None,
+                poses=None, floor: float | None = None, refine: int | None = None) -> Layout:
     """The map layout of ``mesh`` at ``size`` (see the module docstring). ``repack``: None decides
     (re-pack only when the UV layer cannot be used as it is), True / False forces it. ``poses``
     ((P, V, 3) posed positions, e.g. each shape key at full strength): charts get texels in
@@ -676,6 +702,9 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float = GUTT
     worse than ``REFINE_TARGET`` over the poses get more texels and all are re-packed (the best
     packing is kept)."""
     size = check_size(size)
+    gutter = GUTTER if gutter is None else gutter
+    floor = FLOOR if floor is None else floor
+    refine = REFINE_STEPS if refine is None else refine
     if poses is not None and len(poses) == 0:
         poses = None
     notes = []
@@ -737,7 +766,7 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float = GUTT
                 err = np.maximum(err, codec.vertex_errors(pose))
             worst = float(err.max())
             if best is None or worst < best[0]:
-                best = (worst, packed, step)
+                best = (worst, packed, step, err)
             if worst <= REFINE_TARGET or step == refine:
                 break
             per_chart = np.zeros(c)
@@ -746,7 +775,35 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float = GUTT
             cweight = cweight / cweight.max()
             packed, _ = _repack(mesh, uv, chart, size, gutter, cweight)
         packed, refined = best[1], best[2]
-        packed, snapped = _snap(mesh, packed, chart, size, poses, best[0])
+        # the vertices still worst move onto texel centres (read exactly), a few rounds, the best kept
+        worst, err, pinned = best[0], best[3], None
+        spare = np.ones(len(mesh.positions), bool)         # not (yet) found to harm its neighbours
+        tcv = tv.reshape(-1)
+        for _ in range(SNAP_ROUNDS):
+            bad = np.flatnonzero((err > SNAP_ABOVE) & spare)
+            if len(bad) == 0:
+                break
+            trial, trial_pins, moved = _snap(mesh, packed, chart, size, bad[np.argsort(-err[bad])], pinned)
+            if not moved:
+                break
+            codec = PositionMap(mesh, size, layout=Layout(size, trial, chart, kind))
+            trial_err = np.zeros(len(mesh.positions))
+            for pose in poses:
+                trial_err = np.maximum(trial_err, codec.vertex_errors(pose))
+            if trial_err.max() < worst:
+                packed, pinned, err, worst = trial, trial_pins, trial_err, float(trial_err.max())
+                snapped += moved
+                continue
+            # some neighbours came back worse: the moves near them are not made again
+            hurt = (trial_err > err) & (trial_err > 0.8 * worst)
+            new_pins = trial_pins & ~(pinned if pinned is not None else False)
+            where = uv_to_pixel(trial.reshape(-1, 2), size)
+            hp = where[hurt[tcv]]
+            if len(hp) == 0:
+                break
+            pv = np.flatnonzero(new_pins)
+            d = ((where[pv, None, :] - hp[None, :, :]) ** 2).sum(-1).min(axis=1)
+            spare[tcv[pv[d < SNAP_REACH ** 2]]] = False
     if kind == "box-projection":
         notes.append(f"charts scaled by their motion over the poses, packed {gutter:g} px apart" if move is not None
                      else f"charts packed {gutter:g} px apart")
@@ -772,7 +829,7 @@ class PositionMap:
     optional): shapes the layout should serve best (each shape key at full strength)."""
 
     def __init__(self, mesh: MeshArrays, size: int = DEFAULT_SIZE, values: str = "displacement",
-                 layout: Layout | None = None, gutter: float = GUTTER, poses=None, floor: float = FLOOR):
+                 layout: Layout | None = None, gutter: float | None = None, poses=None, floor: float | None = None):
         if values not in VALUES:
             raise InputError(f"position-map values must be one of {', '.join(VALUES)}, got '{values}'")
         self.mesh = mesh
@@ -843,25 +900,15 @@ class PositionMap:
         weight = dens_px[ids] / np.maximum(dens_3d[ids], 1e-30)
         weight = weight / np.bincount(vert, weight, n)[vert]
         xy = uv_to_pixel(flat_uv[first[ids]], s)
-        x0 = np.floor(xy[:, 0]).astype(np.int64)
-        y0 = np.floor(xy[:, 1]).astype(np.int64)
-        fx = xy[:, 0] - x0
-        fy = xy[:, 1] - y0
-        bil = np.stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy], axis=1)
-        tex = np.stack([np.clip(y0 + dy, 0, s - 1) * s + np.clip(x0 + dx, 0, s - 1)
-                        for dy, dx in ((0, 0), (0, 1), (1, 0), (1, 1))], axis=1)
-        # a texel counts only if its triangle is near the vertex on the surface (not across a slit)
+        # a texel counts only if it holds a value of the vertex's own sheet of surface (not across a slit)
         chart = self.layout.chart[first[ids] // 3]
-        valid = self._reachable(vert, xy, chart, tex, bil, uvv)
-        self.masked_lookups = int((~valid & (bil > 1e-9)).sum())
-        w = np.where(valid, bil, 0.0)
-        none = w.sum(axis=1) <= 1e-12
-        w[none] = bil[none]                      # nothing reachable (should not happen): plain bilinear
-        w = w / w.sum(axis=1, keepdims=True)
-        rows = np.repeat(vert, 4)
+        self._border_index(uvv)
+        tex, w, self.masked_lookups, self.extrapolated_lookups = self._lookup_weights(vert, xy, chart)
+        k = tex.shape[1]
+        rows = np.repeat(vert, k)
         cols = tex.reshape(-1)
         vals = (weight[:, None] * w).reshape(-1)
-        keep = vals > 0
+        keep = vals != 0
         rows, cols, vals = rows[keep], cols[keep], vals[keep]
         # a vertex no triangle uses follows the nearest vertex on the map
         on_map = np.zeros(n, bool)
@@ -885,82 +932,156 @@ class PositionMap:
         self._dec_rows, self._dec_cols, self._dec_vals = rows, cols, vals
         self.seam_vertices = int((np.bincount(vert, minlength=n) > 1).sum())
 
-    def _reachable(self, vert: np.ndarray, xy: np.ndarray, chart: np.ndarray, tex: np.ndarray,
-                   bil: np.ndarray, uvv: np.ndarray) -> np.ndarray:
-        """(L, 4) whether each lookup's texel holds a value of the lookup's own sheet of surface.
+    def _lookup_weights(self, vert: np.ndarray, xy: np.ndarray, chart: np.ndarray):
+        """Texels (L, 16) and weights (L, 16) of every lookup (vertex ``vert`` at map pixel ``xy`` in
+        ``chart``), and how many lookups lost texels / were extrapolated.
 
-        The texel's triangle must be in the lookup's chart, and: for a texel inside the chart, the
-        straight UV segment from the vertex to the texel centre must cross no border edge of the
-        chart (the two sides of a slit narrower than a texel, closed lips or eyelids cut apart in
-        the UV layout, are separated by their border edges); for a texel outside (the extrapolated
-        margin), its triangle must touch the vertex or one of its neighbours."""
-        mesh = self.mesh
+        A lookup is bilinear over the 4 texels around it when all 4 hold values of its own sheet of
+        surface (``_reachable``). Otherwise (a border it may not read across: a slit, a chart's
+        edge where the margin belongs to another part) renormalising the remaining bilinear weights
+        would hold the value constant across up to a texel, a first-order error where the surface
+        moves fast; instead the weights are spread over the reachable texels of the 4×4 block
+        around it so that they still reproduce any affine field exactly (the least-squares weights
+        closest to a tent of radius 2 under the three constraints Σw = 1, Σw·(texel - xy) = 0),
+        falling back to the renormalised weights where the reachable texels are nearly collinear."""
         s = self.size
-        n = len(mesh.positions)
-        tv = mesh.triangle_vertices
-        owner = self._texel_owner[tex]                                   # (L, 4)
-        ok = (owner >= 0) & (bil > 1e-12)
-        ok &= self.layout.chart[np.maximum(owner, 0)] == chart[:, None]
-        inside = self.raster.inside[tex] >= 0
-        # outside texels: the owner touches the vertex's one-ring
-        edges = np.concatenate([tv[:, [0, 1]], tv[:, [1, 2]], tv[:, [2, 0]]])
-        ring = np.unique(np.r_[edges[:, 0] * n + edges[:, 1], edges[:, 1] * n + edges[:, 0], np.arange(n) * (n + 1)])
-        ov = tv[np.maximum(owner, 0)]                                    # (L, 4, 3)
-        near = _member(ring, vert[:, None, None] * n + ov).any(axis=2)
-        valid = ok & np.where(inside, True, near)
-        # inside texels: no crossing of the chart's border edges on the way
+        base = np.floor(xy).astype(np.int64)
+        off = np.array([(dx, dy) for dy in range(-1, 3) for dx in range(-1, 3)])      # 4x4 block
+        cx = base[:, None, 0] + off[None, :, 0]
+        cy = base[:, None, 1] + off[None, :, 1]
+        in_map = (cx >= 0) & (cx < s) & (cy >= 0) & (cy < s)
+        tex = np.clip(cy, 0, s - 1) * s + np.clip(cx, 0, s - 1)                        # (L, 16)
+        d = np.stack([cx - xy[:, None, 0], cy - xy[:, None, 1]], axis=2)              # texel - lookup
+        tent = np.clip(1.0 - np.abs(d), 0.0, None).prod(axis=2)                       # bilinear weights
+        w = np.zeros(tex.shape)
+        need = tent > 1e-12
+        valid = np.zeros(tex.shape, bool)
+        pick = need & in_map
+        valid[pick] = self._reachable(np.nonzero(pick)[0], vert, xy, chart, tex, pick)
+        lost = need & ~valid
+        masked = int(lost.sum())
+        partial = (tent * lost).sum(axis=1) > EXTRAPOLATE_ABOVE       # a little lost: renormalised
+        w[~partial] = np.where(valid, tent, 0.0)[~partial]
+        w[~partial] /= np.maximum(w[~partial].sum(axis=1, keepdims=True), 1e-30)
+        extrapolated = 0
+        if partial.any():
+            rows = np.flatnonzero(partial)
+            prior = np.clip(2.0 - np.abs(d[rows]), 0.0, None).prod(axis=2)             # a tent of radius 2
+            check = np.zeros(tex.shape, bool)
+            check[rows] = ~need[rows] & (prior > 0) & in_map[rows]
+            valid[check] = self._reachable(np.nonzero(check)[0], vert, xy, chart, tex, check)
+            g = prior * valid[rows]
+            a = np.concatenate([np.ones((len(rows), 16, 1)), d[rows]], axis=2)             # (R, 16, 3)
+            m = np.einsum("rki,rk,rkj->rij", a, g, a)
+            tot = np.maximum(m[:, 0, 0], 1e-30)
+            mean = m[:, 0, 1:] / tot[:, None]
+            cov = m[:, 1:, 1:] / tot[:, None, None] - mean[:, :, None] * mean[:, None, :]
+            spread = np.linalg.eigvalsh(cov)[:, 0]                  # narrowest spread of the reachable texels
+            good = (m[:, 0, 0] > 1e-9) & (spread > 0.05)
+            sol = np.zeros((len(rows), 16))
+            if good.any():
+                lam = np.linalg.solve(m[good], np.broadcast_to(np.array([1.0, 0.0, 0.0]), (int(good.sum()), 3))[..., None])
+                sol[good] = g[good] * np.einsum("rkj,rj->rk", a[good], lam[..., 0])
+            wild = np.abs(sol).max(axis=1) > 3.0                    # far extrapolation: not trusted
+            good &= ~wild
+            extrapolated = int(good.sum())
+            fall = np.where(valid[rows] & need[rows], tent[rows], 0.0)
+            none = fall.sum(axis=1) <= 1e-12
+            fall[none] = (g / 4.0)[none]                            # the nearest reachable texels of the block
+            none = fall.sum(axis=1) <= 1e-12
+            fall[none] = tent[rows][none]                           # nothing reachable: plain bilinear
+            fall = fall / fall.sum(axis=1, keepdims=True)
+            w[rows] = np.where(good[:, None], sol, fall)
+        return tex, w, masked, extrapolated
+
+    def _border_index(self, uvv: np.ndarray) -> None:
+        """The border edges of every chart (edges of one triangle only, per (vertex, map UV) pair)
+        in map pixels, binned by the texel cells their bounding boxes overlap, for ``_crosses``."""
+        s = self.size
+        tv = self.mesh.triangle_vertices
         t_uvv = uvv.reshape(-1, 3)
         e_uvv = np.concatenate([t_uvv[:, [0, 1]], t_uvv[:, [1, 2]], t_uvv[:, [2, 0]]])
         e_key = np.sort(e_uvv, axis=1)
         key = e_key[:, 0] * (int(uvv.max()) + 1) + e_key[:, 1]
-        uniq, first, count = np.unique(key, return_index=True, return_counts=True)
-        border = first[count == 1]                                      # edge rows used by one triangle
-        if len(border) == 0:
-            return valid
-        tri = np.tile(np.arange(len(tv)), 3)[border]
-        corner = np.concatenate([np.stack([np.zeros(len(tv), int), np.ones(len(tv), int)], 1),
-                                 np.stack([np.ones(len(tv), int), np.full(len(tv), 2)], 1),
-                                 np.stack([np.full(len(tv), 2), np.zeros(len(tv), int)], 1)])[border]
+        _, first, count = np.unique(key, return_index=True, return_counts=True)
+        border = first[count == 1]                                  # edge rows used by one triangle
+        nt = len(tv)
+        tri = border % nt
+        c0 = border // nt                                           # 0: corners 0-1, 1: 1-2, 2: 2-0
+        c1 = (c0 + 1) % 3
         px = uv_to_pixel(self.layout.tri_uv, s)
-        q1 = px[tri, corner[:, 0]]
-        q2 = px[tri, corner[:, 1]]
-        ev = np.stack([tv[tri, corner[:, 0]], tv[tri, corner[:, 1]]], axis=1)
+        q1, q2 = px[tri, c0], px[tri, c1]
+        ev = np.stack([tv[tri, c0], tv[tri, c1]], axis=1)
         ec = self.layout.chart[tri]
-        lo = np.floor(np.minimum(q1, q2)).astype(np.int64)
-        hi = np.floor(np.maximum(q1, q2)).astype(np.int64)
-        lo = np.clip(lo, -1, s)
-        hi = np.clip(hi, -1, s)
+        cell, e_id = self._cells(q1, q2)
+        key = cell * (self.layout.charts + 1) + ec[e_id]             # (cell, chart) of each entry
+        o = np.argsort(key, kind="stable")
+        self._border = (q1, q2, ev, key[o], e_id[o])
+
+    def _cells(self, p1: np.ndarray, p2: np.ndarray):
+        """(cell, segment) pairs: the texel cells (of a grid one cell wider than the map on every
+        side) that each segment's bounding box overlaps."""
+        s = self.size
+        lo = np.clip(np.floor(np.minimum(p1, p2)).astype(np.int64), -1, s)
+        hi = np.clip(np.floor(np.maximum(p1, p2)).astype(np.int64), -1, s)
         nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
         cnt = nx * ny
-        e_id = np.repeat(np.arange(len(tri)), cnt)
+        seg = np.repeat(np.arange(len(p1)), cnt)
         k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        cell = (lo[e_id, 1] + 1 + k // nx[e_id]) * (s + 2) + (lo[e_id, 0] + 1 + k % nx[e_id])
-        o = np.argsort(cell, kind="stable")
-        cell, e_id = cell[o], e_id[o]
-        x0 = np.clip(np.floor(xy[:, 0]).astype(np.int64), -1, s)
-        y0 = np.clip(np.floor(xy[:, 1]).astype(np.int64), -1, s)
-        l_cell = (y0 + 1) * (s + 2) + (x0 + 1)
-        a = np.searchsorted(cell, l_cell)
-        m = np.searchsorted(cell, l_cell, side="right") - a
-        look = np.repeat(np.arange(len(vert)), m)
-        edge = e_id[np.repeat(a, m) + (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m))]
-        keep = (ec[edge] == chart[look]) & (ev[edge] != vert[look, None]).all(axis=1)
+        cell = (lo[seg, 1] + 1 + k // nx[seg]) * (s + 2) + (lo[seg, 0] + 1 + k % nx[seg])
+        return cell, seg
+
+    def _crosses(self, p1: np.ndarray, p2: np.ndarray, vert: np.ndarray, chart: np.ndarray) -> np.ndarray:
+        """(N,) whether each segment p1 → p2 (map pixels) crosses a border edge of its ``chart``
+        that does not end at its ``vert``."""
+        q1, q2, ev, b_key, b_edge = self._border
+        out = np.zeros(len(p1), bool)
+        if len(b_key) == 0 or len(p1) == 0:
+            return out
+        cell, seg = self._cells(p1, p2)
+        key = cell * (self.layout.charts + 1) + chart[seg]
+        a = np.searchsorted(b_key, key)
+        m = np.searchsorted(b_key, key, side="right") - a
+        look = np.repeat(seg, m)
+        edge = b_edge[np.repeat(a, m) + (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m))]
+        keep = (ev[edge, 0] != vert[look]) & (ev[edge, 1] != vert[look])
         look, edge = look[keep], edge[keep]
-        if len(look) == 0:
-            return valid
-        p1 = xy[look]
-        ty, tx = np.divmod(tex[look], s)
-        a1, a2 = q1[edge], q2[edge]
 
-        def orient(p, q, r):
-            return (q[..., 0] - p[..., 0]) * (r[..., 1] - p[..., 1]) - (q[..., 1] - p[..., 1]) * (r[..., 0] - p[..., 0])
+        ax, ay = p1[look, 0], p1[look, 1]
+        dx, dy = p2[look, 0] - ax, p2[look, 1] - ay
+        bx, by = q1[edge, 0], q1[edge, 1]
+        ex, ey = q2[edge, 0] - bx, q2[edge, 1] - by
+        # the segment's line separates the edge's ends, and the edge's line the segment's ends
+        o1 = dx * (by - ay) - dy * (bx - ax)
+        o2 = dx * (by + ey - ay) - dy * (bx + ex - ax)
+        o3 = ex * (ay - by) - ey * (ax - bx)
+        o4 = ex * (ay + dy - by) - ey * (ax + dx - bx)
+        hit = (o1 * o2 < 0) & (o3 * o4 < 0)
+        out[look[hit]] = True
+        return out
 
-        crossed = np.zeros(valid.shape, bool)
-        for c in range(4):
-            p2 = np.stack([tx[:, c], ty[:, c]], axis=1).astype(np.float64)
-            hit = (orient(p1, p2, a1) * orient(p1, p2, a2) < 0) & (orient(a1, a2, p1) * orient(a1, a2, p2) < 0)
-            np.logical_or.at(crossed[:, c], look[hit], True)
-        return valid & ~(crossed & inside)
+    def _reachable(self, rows: np.ndarray, vert: np.ndarray, xy: np.ndarray, chart: np.ndarray,
+                   tex: np.ndarray, pick: np.ndarray) -> np.ndarray:
+        """Whether each picked texel (``tex[pick]``, of lookups ``rows``) holds a value of its
+        lookup's own sheet of surface.
+
+        The texel's triangle must be in the lookup's chart, and the straight UV segment from the
+        vertex to a point just inside that triangle, next to the texel centre (the texel's own
+        barycentrics clipped to 0.02 or more: the texel of a margin, or one whose centre lies on a
+        border, such as a vertex moved onto it, counts by the triangle it samples), must cross
+        no border edge of the chart that does not end at the vertex. So the two sides of a slit
+        narrower than a texel (closed lips or eyelids, cut apart in UV) never read each other."""
+        s = self.size
+        t = tex[pick]
+        owner = self._texel_owner[t]
+        ok = (owner >= 0) & (self.layout.chart[np.maximum(owner, 0)] == chart[rows])
+        b = np.clip(self._enc_w[t[ok]], 0.02, None)
+        b = b / b.sum(axis=1, keepdims=True)
+        corners = uv_to_pixel(self.layout.tri_uv[owner[ok]], s)                # (n, 3, 2)
+        target = np.einsum("nk,nkj->nj", b, corners)       # just inside the triangle the texel samples
+        crossed = np.zeros(len(t), bool)
+        crossed[ok] = self._crosses(xy[rows[ok]], target, vert[rows[ok]], chart[rows[ok]])
+        return ok & ~crossed
 
     # public ----------------------------------------------------------------------------------
     def normalise(self, positions: np.ndarray) -> np.ndarray:

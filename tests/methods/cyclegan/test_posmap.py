@@ -124,14 +124,15 @@ def test_overlapping_mirrored_islands_are_repacked_and_never_mixed():
     pm = P.PositionMap(mesh, 64, layout=layout)
     worst, mean = pm.round_trip_error(pose)
     assert worst < 1e-6
-    # the UV layer as it is: both halves on the same texels, each vertex reads a mix
+    # the UV layer as it is: both halves on the same texels, each holding one half's value; a
+    # vertex finds the other half's texels around it and must drop them (far fewer once re-packed)
     as_is = P.PositionMap(mesh, 64, layout=P.make_layout(mesh, 64, repack=False))
-    assert as_is.round_trip_error(pose)[0] > 0.02
+    assert as_is.masked_lookups > 10 * max(pm.masked_lookups, 1)
 
 
-def test_a_slit_narrower_than_a_texel_does_not_leak():
+def slit():
     """Upper and lower lips: one grid cut along its middle row (the cut's two copies 0.2 texel
-    apart in UV); the lower lip moves. A lookup mixing the sides would be off by up to the motion."""
+    apart in UV at 64 px), closed at both ends; and a pose in which the lower lip drops."""
     nx, ny = 25, 11
     pos, tri_v, uv = grid(nx, ny, uv_box=(0.1, 0.3, 0.9, 0.6))
     mid = ny // 2
@@ -154,10 +155,63 @@ def test_a_slit_narrower_than_a_texel_does_not_leak():
     lower[cut] = False
     drop = np.where(lower, np.clip((pos[mid * nx, 1] - pos[:, 1]) * 4 + 0.5, 0, 1), 0.0)
     pose[:, 2] -= 0.1 * drop                                    # the jaw opens below the slit
+    return mesh, pose, cut, list(extra.values()), low
+
+
+def test_a_slit_narrower_than_a_texel_does_not_leak():
+    """A lookup mixing the two sides of the slit would be off by up to the lower lip's motion."""
+    mesh, pose, cut, lower_cut, low = slit()
     pm = P.PositionMap(mesh, 64, layout=P.make_layout(mesh, 64, repack=False))
     err = pm.vertex_errors(pose)
-    assert err[cut].max() < 0.003, err[cut].max()               # the upper lip stays where it is
-    assert err[list(extra.values())].max() < 0.01
+    # no upper-lip lookup uses a texel that holds the lower lip
+    rows = np.isin(pm._dec_rows, cut)
+    assert not low[pm._texel_owner[pm._dec_cols[rows]]].any()
+    assert err[cut[1:-1]].max() < 1e-6, err[cut]                # the upper lip stays where it is
+    assert err[cut].max() < 0.01                                # (its ends join the moving lower lip)
+    assert err[lower_cut].max() < 0.01
+
+
+def test_a_lookup_beside_a_slit_is_extrapolated_linearly():
+    """Beside the slit a lookup may read texels of one side only; its weights still reproduce an
+    affine field exactly (renormalised bilinear weights would hold the value constant across the
+    lost part of the texel: an error of the field's gradient times up to a texel)."""
+    mesh, _, cut, lower_cut, _ = slit()
+    pm = P.PositionMap(mesh, 64, layout=P.make_layout(mesh, 64, repack=False))
+    pos = mesh.positions
+    pose = pos + np.stack([0.0 * pos[:, 0], 0.02 * pos[:, 0], 0.1 * pos[:, 1]], axis=1)
+    err = pm.vertex_errors(pose)
+    assert pm.extrapolated_lookups >= len(cut) + len(lower_cut) - 4
+    inner = cut[1:-1] + lower_cut[1:-1]
+    assert err[inner].max() < 1e-6, err[inner].max()            # renormalised weights: ~2e-3
+    assert err[cut + lower_cut].max() < 1e-3                    # the ends: the slit closes there
+
+
+def test_snapped_vertices_sit_on_texel_centres_and_come_back_exactly():
+    """``_snap`` moves chosen vertices onto texel centres, dragging the chart smoothly (no fold),
+    and leaves vertices already on a centre where they are; a moved vertex reads its own value."""
+    pos, tri_v, uv = grid(41, 41, uv_box=(0.2, 0.2, 0.5, 0.5))   # ~0.5 texel between vertices at 64 px
+    mesh = as_mesh(pos, tri_v, uv)
+    layout = P.make_layout(mesh, 64)
+    bad = np.array([20 * 41 + 20, 20 * 41 + 21, 10 * 41 + 7, 30 * 41 + 33])
+    moved_uv, pinned, moved = P._snap(mesh, layout.tri_uv, layout.chart, 64, bad)
+    assert moved >= 3                                           # two neighbours 0.5 texel apart: one may wait
+    px = P.uv_to_pixel(moved_uv.reshape(-1, 2), 64)
+    tcv = mesh.triangle_vertices.reshape(-1)
+    on = pinned & np.isin(tcv, bad)
+    assert on.sum() >= 3 * 4 and np.abs(px[pinned] - np.round(px[pinned])).max() < 1e-9
+    before = P._tri_area_2d(layout.tri_uv)
+    after = P._tri_area_2d(moved_uv)
+    assert (np.sign(before) == np.sign(after)).all()            # nothing folded
+    pose = pos.copy()
+    pose[:, 2] += 0.05 * np.sin(40 * pos[:, 0]) * np.cos(37 * pos[:, 1])   # varies within a texel
+    snapped = np.unique(tcv[pinned])
+    pm = P.PositionMap(mesh, 64, layout=P.Layout(64, moved_uv, layout.chart, "uv"))
+    assert pm.vertex_errors(pose)[snapped].max() < 1e-9
+    plain = P.PositionMap(mesh, 64, layout=layout)
+    assert plain.vertex_errors(pose)[snapped].max() > 1e-4
+    # a second pass leaves the pinned vertices on their centres
+    again, pinned2, _ = P._snap(mesh, moved_uv, layout.chart, 64, np.array([20 * 41 + 22]), pinned)
+    assert np.abs(P.uv_to_pixel(again.reshape(-1, 2), 64)[pinned] - px[pinned]).max() < 1e-9
 
 
 def sphere(n=16):
