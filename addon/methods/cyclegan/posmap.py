@@ -30,7 +30,12 @@ Both directions are exact samplings of the piecewise-linear surface:
   extrapolation from its own side). A vertex no triangle uses follows its nearest vertex.
 
 Both directions are fixed sparse linear maps (3 weights per texel, 4 per lookup, up to 16 beside a border),
-precomputed once per character: ``encode`` is one gather, ``decode`` one scatter-add.
+precomputed once per character: ``encode`` is one gather, ``decode`` one scatter-add. Building them
+is dominated by the border-crossing tests (a human head: ~180 000 lookup segments, 14 000 border
+edges); each segment is tested only against the border edges of its chart that share a cell with it
+in a grid of ``BORDER_GRID`` cells per texel side (a dense cell → edges table), which finds every
+crossing. The layout fit (below) builds the codec of every trial layout; the one of the layout it
+returns is kept on it and adopted by ``PositionMap`` instead of being built again.
 
 **Layout** (``make_layout``): the mesh's UV layer is used as it is only when, at the map size, its
 islands lie in [0, 1]², do not overlap and are ``GUTTER`` texels apart. Otherwise (the usual case:
@@ -76,7 +81,10 @@ FLOOR = 0.1           # a chart's density never below this × the most moving on
 GUTTER = 2.0          # texels between re-packed charts (a lookup never reads another chart's texels anyway)
 VALUES = ("displacement", "position")
 EQ_FLOOR = 0.05
-_CHUNK = 3_000_000    # rasterizer candidates per batch (memory bound: ~100 bytes each)
+BORDER_GRID = 4       # cells per texel side of the grid that finds the border edges near a lookup
+_CHUNK = 3_000_000
+_CODEC_ARRAYS = ("raster", "_texel_owner", "_enc_vid", "_enc_w", "mask", "_border", "masked_lookups",
+                 "extrapolated_lookups", "loose", "_dec_rows", "_dec_cols", "_dec_vals", "seam_vertices")    # rasterizer candidates per batch (memory bound: ~100 bytes each)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -753,6 +761,7 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None
     cweight = cweight / max(cweight.max(), 1e-30)
     packed, degenerate = _repack(mesh, uv, chart, size, gutter, cweight)
     refined = snapped = 0
+    fitted = None
     if poses is not None and refine > 0:
         # charts whose vertices come back worst get more texels; the best of a few packings is kept
         poses = np.asarray(poses, np.float64).reshape(-1, *mesh.positions.shape)
@@ -766,7 +775,7 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None
                 err = np.maximum(err, codec.vertex_errors(pose))
             worst = float(err.max())
             if best is None or worst < best[0]:
-                best = (worst, packed, step, err)
+                best = (worst, packed, step, err, codec)
             if worst <= REFINE_TARGET or step == refine:
                 break
             per_chart = np.zeros(c)
@@ -774,7 +783,7 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None
             cweight = cweight * np.clip(per_chart / REFINE_TARGET, 1.0, 2.0) ** 0.75
             cweight = cweight / cweight.max()
             packed, _ = _repack(mesh, uv, chart, size, gutter, cweight)
-        packed, refined = best[1], best[2]
+        packed, refined, fitted = best[1], best[2], best[4]
         # the vertices still worst move onto texel centres (read exactly), a few rounds, the best kept
         worst, err, pinned = best[0], best[3], None
         spare = np.ones(len(mesh.positions), bool)         # not (yet) found to harm its neighbours
@@ -792,6 +801,7 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None
                 trial_err = np.maximum(trial_err, codec.vertex_errors(pose))
             if trial_err.max() < worst:
                 packed, pinned, err, worst = trial, trial_pins, trial_err, float(trial_err.max())
+                fitted = codec
                 snapped += moved
                 continue
             # some neighbours came back worse: the moves near them are not made again
@@ -817,7 +827,9 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None
         notes.append(f"{snapped} vertices that came back worst moved onto texel centres (read exactly)")
     if degenerate:
         notes.append(f"{degenerate} charts with collapsed UVs laid out on their own plane")
-    return Layout(size, packed, chart, kind, notes, k, len(overlaps))
+    out = Layout(size, packed, chart, kind, notes, k, len(overlaps))
+    out._codec = fitted          # the codec of this very layout, built while fitting: reused by PositionMap
+    return out
 
 
 # ----------------------------------------------------------------------------------------------
@@ -847,8 +859,15 @@ class PositionMap:
         if self.scale <= 0:
             raise InputError("the mesh has no extent (every vertex at one point)")
         self.notes = list(self.layout.notes)
-        self._build_encoder()
-        self._build_decoder()
+        fitted = getattr(self.layout, "_codec", None)
+        if fitted is not None and fitted.mesh is mesh and fitted.layout.tri_uv is self.layout.tri_uv:
+            for name in _CODEC_ARRAYS:           # built while the layout was fitted: the same arrays
+                setattr(self, name, getattr(fitted, name))
+        else:
+            self._build_encoder()
+            self._build_decoder()
+        if len(self.loose):
+            self.notes.append(f"{len(self.loose)} loose vertices (in no triangle) follow their nearest mesh vertex")
 
     # texel <- surface ------------------------------------------------------------------------
     def _build_encoder(self) -> None:
@@ -928,7 +947,6 @@ class PositionMap:
             rows = np.r_[rows, np.repeat(self.loose, cnt)]
             cols = np.r_[cols, cols[idx]]
             vals = np.r_[vals, vals[idx]]
-            self.notes.append(f"{len(self.loose)} loose vertices (in no triangle) follow their nearest mesh vertex")
         self._dec_rows, self._dec_cols, self._dec_vals = rows, cols, vals
         self.seam_vertices = int((np.bincount(vert, minlength=n) > 1).sum())
 
@@ -996,7 +1014,8 @@ class PositionMap:
 
     def _border_index(self, uvv: np.ndarray) -> None:
         """The border edges of every chart (edges of one triangle only, per (vertex, map UV) pair)
-        in map pixels, binned by the texel cells their bounding boxes overlap, for ``_crosses``."""
+        in map pixels, listed per cell of a grid ``BORDER_GRID`` cells to a texel side that their
+        bounding boxes overlap (a dense table: cell → its run of edges), for ``_crosses``."""
         s = self.size
         tv = self.mesh.triangle_vertices
         t_uvv = uvv.reshape(-1, 3)
@@ -1014,37 +1033,38 @@ class PositionMap:
         ev = np.stack([tv[tri, c0], tv[tri, c1]], axis=1)
         ec = self.layout.chart[tri]
         cell, e_id = self._cells(q1, q2)
-        key = cell * (self.layout.charts + 1) + ec[e_id]             # (cell, chart) of each entry
-        o = np.argsort(key, kind="stable")
-        self._border = (q1, q2, ev, key[o], e_id[o])
+        o = np.argsort(cell, kind="stable")
+        start = np.searchsorted(cell[o], np.arange(((s + 2) * BORDER_GRID) ** 2 + 1))
+        self._border = (q1, q2, ev, ec, start, e_id[o])
 
     def _cells(self, p1: np.ndarray, p2: np.ndarray):
-        """(cell, segment) pairs: the texel cells (of a grid one cell wider than the map on every
-        side) that each segment's bounding box overlaps."""
-        s = self.size
-        lo = np.clip(np.floor(np.minimum(p1, p2)).astype(np.int64), -1, s)
-        hi = np.clip(np.floor(np.maximum(p1, p2)).astype(np.int64), -1, s)
+        """(cell, segment) pairs: the cells (``BORDER_GRID`` per texel side, of a grid one texel
+        wider than the map on every side) that each segment's bounding box overlaps."""
+        s, g = self.size, BORDER_GRID
+        lo = np.clip(np.floor(np.minimum(p1, p2) * g).astype(np.int64), -g, (s + 1) * g - 1)
+        hi = np.clip(np.floor(np.maximum(p1, p2) * g).astype(np.int64), -g, (s + 1) * g - 1)
         nx, ny = hi[:, 0] - lo[:, 0] + 1, hi[:, 1] - lo[:, 1] + 1
         cnt = nx * ny
         seg = np.repeat(np.arange(len(p1)), cnt)
         k = np.arange(int(cnt.sum())) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-        cell = (lo[seg, 1] + 1 + k // nx[seg]) * (s + 2) + (lo[seg, 0] + 1 + k % nx[seg])
+        cell = (lo[seg, 1] + g + k // nx[seg]) * ((s + 2) * g) + (lo[seg, 0] + g + k % nx[seg])
         return cell, seg
 
     def _crosses(self, p1: np.ndarray, p2: np.ndarray, vert: np.ndarray, chart: np.ndarray) -> np.ndarray:
         """(N,) whether each segment p1 → p2 (map pixels) crosses a border edge of its ``chart``
-        that does not end at its ``vert``."""
-        q1, q2, ev, b_key, b_edge = self._border
+        that does not end at its ``vert``. Only the border edges that share a grid cell with the
+        segment (bounding boxes overlapping one cell: a crossing point lies in a cell both boxes
+        overlap, so none is missed) and belong to its chart are tested."""
+        q1, q2, ev, ec, start, b_edge = self._border
         out = np.zeros(len(p1), bool)
-        if len(b_key) == 0 or len(p1) == 0:
+        if len(b_edge) == 0 or len(p1) == 0:
             return out
         cell, seg = self._cells(p1, p2)
-        key = cell * (self.layout.charts + 1) + chart[seg]
-        a = np.searchsorted(b_key, key)
-        m = np.searchsorted(b_key, key, side="right") - a
+        a = start[cell]
+        m = start[cell + 1] - a
         look = np.repeat(seg, m)
         edge = b_edge[np.repeat(a, m) + (np.arange(int(m.sum())) - np.repeat(np.cumsum(m) - m, m))]
-        keep = (ev[edge, 0] != vert[look]) & (ev[edge, 1] != vert[look])
+        keep = (ec[edge] == chart[look]) & (ev[edge, 0] != vert[look]) & (ev[edge, 1] != vert[look])
         look, edge = look[keep], edge[keep]
 
         ax, ay = p1[look, 0], p1[look, 1]

@@ -186,6 +186,48 @@ def test_a_lookup_beside_a_slit_is_extrapolated_linearly():
     assert err[cut + lower_cut].max() < 1e-3                    # the ends: the slit closes there
 
 
+
+def test_the_border_grid_finds_every_crossing():
+    """``_crosses`` tests a segment only against the border edges sharing a cell of its grid with
+    it; on random segments around the slit it must agree with testing every border edge."""
+    mesh, _, _, _, _ = slit()
+    pm = P.PositionMap(mesh, 64, layout=P.make_layout(mesh, 64, repack=False))
+    q1, q2, ev, ec, start, b_edge = pm._border
+    assert len(start) == (66 * P.BORDER_GRID) ** 2 + 1       # a dense table: cell -> its run of edges
+    rng = np.random.default_rng(3)
+    lo, hi = np.r_[q1, q2].min(axis=0) - 1, np.r_[q1, q2].max(axis=0) + 1
+    p1 = rng.uniform(lo, hi, (4000, 2))
+    p2 = p1 + rng.normal(0, 1.5, (4000, 2))
+    vert = rng.integers(0, len(mesh.positions), 4000)
+    chart = np.zeros(4000, np.int64)
+    got = pm._crosses(p1, p2, vert, chart)
+
+    def side(a, b, c):
+        return (b[..., 0] - a[..., 0]) * (c[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (c[..., 0] - a[..., 0])
+
+    A, B, C, D = p1[:, None], p2[:, None], q1[None], q2[None]
+    hit = (side(A, B, C) * side(A, B, D) < 0) & (side(C, D, A) * side(C, D, B) < 0)
+    hit &= (ec[None] == chart[:, None]) & (ev[None, :, 0] != vert[:, None]) & (ev[None, :, 1] != vert[:, None])
+    want = hit.any(axis=1)
+    assert want.sum() > 100 and np.array_equal(got, want)
+
+
+def test_the_codec_fitted_with_the_layout_is_reused():
+    """The layout fit builds the codec of its final layout; ``PositionMap`` adopts it instead of
+    building it again (same arrays, same result as a fresh build from that layout)."""
+    pos, tri_v, uv = grid(21, 21, uv_box=(0.5, 0.5, 1.4, 1.4))     # beyond [0, 1]: re-packed, fitted
+    mesh = as_mesh(pos, tri_v, uv)
+    pose = pos.copy()
+    pose[:, 2] += 0.05 * np.sin(9 * pos[:, 0])
+    pm = P.PositionMap(mesh, 64, poses=pose[None])
+    fitted = getattr(pm.layout, "_codec", None)
+    assert fitted is not None and pm._dec_rows is fitted._dec_rows and pm._enc_w is fitted._enc_w
+    fresh = P.PositionMap(mesh, 64, layout=P.Layout(64, pm.layout.tri_uv.copy(), pm.layout.chart, pm.layout.kind))
+    assert np.array_equal(pm.decode(pm.encode(pose)), fresh.decode(fresh.encode(pose)))
+    # another mesh (or no fit) builds its own
+    other = P.PositionMap(as_mesh(pos, tri_v, uv), 64, layout=pm.layout)
+    assert other._dec_rows is not fitted._dec_rows
+
 def test_snapped_vertices_sit_on_texel_centres_and_come_back_exactly():
     """``_snap`` moves chosen vertices onto texel centres, dragging the chart smoothly (no fold),
     and leaves vertices already on a centre where they are; a moved vertex reads its own value."""
