@@ -51,7 +51,9 @@ footprints, largest first, then a larger one by bisection), ``GUTTER`` texels ap
 ``SNAP_ABOVE`` are moved onto texel centres (read back exactly), each move dragging the chart
 around it along with a smooth falloff that cannot fold a triangle, in up to ``SNAP_ROUNDS`` rounds
 (a round is kept only if the worst vertex improves; moves that made their neighbours worse are not
-tried again). A mesh with no UV layer gets a **box projection**: its triangles are grouped by the axis their normal points
+tried again). That whole fit is made with each density floor of ``FLOORS`` (the density of the
+parts that barely move, relative to the most moving ones) until one meets ``REFINE_TARGET``, and
+the layout whose worst vertex comes back best is kept. A mesh with no UV layer gets a **box projection**: its triangles are grouped by the axis their normal points
 along most (±X, ±Y, ±Z), each edge-connected group (after welding vertices at one position) is a
 chart projected along that axis (one-to-one locally, as every normal in it has a positive component
 along the axis), packed the same way.
@@ -77,7 +79,8 @@ SNAP_ABOVE = 0.004    # of the diagonal: vertices worse than this over the poses
 SNAP_ROUNDS = 3       # rounds of such moves (each kept only if the worst vertex improves)
 SNAP_REACH = 3.0      # texels: how far a move drags the chart around the vertex (a smooth falloff)
 EXTRAPOLATE_ABOVE = 0.05  # bilinear weight a lookup may lose to a border before it is extrapolated linearly
-FLOOR = 0.1           # a chart's density never below this × the most moving one's
+FLOOR = 0.1           # a chart's density never below this × the most moving one's (an explicit floor)
+FLOORS = (0.1, 0.2)   # floors the layout fit tries in turn (the best layout kept)
 GUTTER = 2.0          # texels between re-packed charts (a lookup never reads another chart's texels anyway)
 VALUES = ("displacement", "position")
 EQ_FLOOR = 0.05
@@ -702,6 +705,31 @@ def _snap(mesh: MeshArrays, tri_uv: np.ndarray, chart: np.ndarray, size: int, ba
 
 def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None = None, repack: bool | None = None,
                 poses=None, floor: float | None = None, refine: int | None = None) -> Layout:
+    """The map layout of ``mesh`` at ``size`` (see the module docstring and ``_fit_layout``). Given
+    poses and no ``floor``, a layout is fitted with each floor of ``FLOORS`` in turn (until one
+    brings every vertex back within ``REFINE_TARGET``) and the one whose worst vertex comes back
+    best is kept: the floor trades the texels of the parts that barely move against the others,
+    and which trade serves a character best depends on where its worst vertices are."""
+    if floor is not None or poses is None or len(poses) == 0 or (refine is not None and refine <= 0):
+        return _fit_layout(mesh, size, gutter, repack, poses, floor, refine)
+    best = None
+    for f in FLOORS:
+        out = _fit_layout(mesh, size, gutter, repack, poses, f, refine)
+        worst = getattr(out, "_worst", None)
+        if worst is None:                 # the UV layer used as it is: no floor to choose
+            return out
+        if best is None or worst < best._worst:
+            best, chosen = out, f
+        if worst <= REFINE_TARGET:
+            break
+    if chosen != FLOORS[0]:
+        best.notes.append(f"density floor {chosen:g} × the most moving part's (of {', '.join(f'{x:g}' for x in FLOORS)}: "
+                          f"its worst vertex came back best)")
+    return best
+
+
+def _fit_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None = None, repack: bool | None = None,
+                poses=None, floor: float | None = None, refine: int | None = None) -> Layout:
     """The map layout of ``mesh`` at ``size`` (see the module docstring). ``repack``: None decides
     (re-pack only when the UV layer cannot be used as it is), True / False forces it. ``poses``
     ((P, V, 3) posed positions, e.g. each shape key at full strength): charts get texels in
@@ -829,6 +857,8 @@ def make_layout(mesh: MeshArrays, size: int = DEFAULT_SIZE, gutter: float | None
         notes.append(f"{degenerate} charts with collapsed UVs laid out on their own plane")
     out = Layout(size, packed, chart, kind, notes, k, len(overlaps))
     out._codec = fitted          # the codec of this very layout, built while fitting: reused by PositionMap
+    if fitted is not None:
+        out._worst = worst       # its worst vertex over the poses (fraction of the diagonal)
     return out
 
 

@@ -316,3 +316,39 @@ def test_inputs_are_checked():
     assert quad.triangles.tolist() == [[0, 1, 2], [0, 2, 3], [4, 5, 6]]
     with pytest.raises(InputError, match="values"):
         P.PositionMap(as_mesh(pos, tri_v, uv), 64, values="colour")
+
+
+def test_the_layout_fit_tries_each_floor_and_keeps_the_best(monkeypatch):
+    """Given poses and no floor, ``make_layout`` fits a layout with each floor of ``FLOORS`` (until
+    one meets ``REFINE_TARGET``) and keeps the one whose worst vertex comes back best; an explicit
+    floor is used alone."""
+    pos, tri_v, uv = grid(21, 21, uv_box=(0.5, 0.5, 1.4, 1.4))     # beyond [0, 1]: re-packed, fitted
+    mesh = as_mesh(pos, tri_v, uv)
+    pose = pos.copy()
+    pose[:, 2] += 0.05 * np.sin(9 * pos[:, 0])
+    real = P._fit_layout
+    fits = {f: real(mesh, 64, poses=pose[None], floor=f) for f in (0.1, 0.2, 0.3)}
+    assert all(getattr(fits[f], "_worst", None) is not None for f in fits)
+    worst = {0.1: 2 * P.REFINE_TARGET, 0.2: 1.5 * P.REFINE_TARGET, 0.3: 1.8 * P.REFINE_TARGET}
+    tried = []
+
+    def fake(mesh_, size, gutter, repack, poses, floor, refine):
+        tried.append(floor)
+        out = P.Layout(size, fits[floor].tri_uv, fits[floor].chart, fits[floor].kind, list(fits[floor].notes))
+        out._worst = worst[floor]
+        return out
+
+    monkeypatch.setattr(P, "_fit_layout", fake)
+    monkeypatch.setattr(P, "FLOORS", (0.1, 0.2, 0.3))
+    best = P.make_layout(mesh, 64, poses=pose[None])
+    assert tried == [0.1, 0.2, 0.3] and best._worst == worst[0.2]
+    assert any("density floor 0.2" in n for n in best.notes)
+    tried.clear()
+    worst[0.2] = 0.5 * P.REFINE_TARGET                          # good enough: the last floor is not tried
+    assert P.make_layout(mesh, 64, poses=pose[None])._worst == worst[0.2] and tried == [0.1, 0.2]
+    tried.clear()
+    P.make_layout(mesh, 64, poses=pose[None], floor=0.3)
+    assert tried == [0.3]
+    monkeypatch.setattr(P, "_fit_layout", real)
+    # for real: the kept layout is no worse than the first floor's
+    assert P.make_layout(mesh, 64, poses=pose[None])._worst <= fits[0.1]._worst + 1e-12
