@@ -178,7 +178,7 @@ def add_character_parser(sub, core) -> None:
     tc.add_argument("--video", action="append", required=True, metavar="V", help="a clip of the actor (repeatable)")
     tc.add_argument("--out", required=True, metavar="MODEL_DIR", help="model folder (give it to retarget --model)")
     tc.add_argument("--minutes", type=float, default=30.0, help="wall-clock training budget (default 30)")
-    tc.add_argument("--size", type=int, default=64, metavar="PX", help="map and crop size, 64-128 (default 64)")
+    tc.add_argument("--size", type=int, default=128, metavar="PX", help="map and crop size, 64-128 (default 128)")
     tc.add_argument("--restart", action="store_true", help="start afresh instead of resuming checkpoint.pt")
     tc.add_argument("--steps", type=int, default=0, help=argparse.SUPPRESS)     # tests: stop after N steps
 
@@ -344,6 +344,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="clip for the mouth (default the shared obama.mp4)")
     cgb.add_argument("--eyes-video", default=str(HERE.parent / "shared" / "data" / "media" / "short_hamilton_clip.mp4"),
                      help="clip for the eyes (default the shared hamilton clip; '' for none)")
+    cgb.add_argument("--no-compare", action="store_true", help="skip the side-by-side with arkit and exprgen (bpy)")
+    cgb.add_argument("--cache", default=None, metavar="DIR", help="cache folder for exprgen's pose library and model "
+                     "in the side-by-side (default .cache/cyclegan)")
     cgb.add_argument("--write", default=str(BENCHMARKS_MD), help="markdown file to update")
     pmb = _bench(sub, "bench-posmap", "position-map round trip on every shared character (issue 10; "
                                       "docs/benchmarks.md)",

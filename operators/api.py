@@ -176,7 +176,7 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
              built=None, filter_strength: float | str | None = None, filter_params: dict | None = None,
              timecode_start: str | None = None, audio: bool = False, take: str | None = None,
              replace: bool = False, frame_range: tuple[int, int | None] | None = None, visibility: bool = True,
-             **state) -> dict:
+             blend_path: str | os.PathLike | None = None, **state) -> dict:
     """Bake one track onto one target object (a mesh with shape keys or an armature).
 
     ``method``: a name from ``methods()``; ``method_options``: that method's options by name
@@ -203,6 +203,9 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
     frames are baked and ``start`` lands on the scene's start frame plus ``frame_offset`` (report
     ``range``). ``visibility``: an eye or mouth side the camera cannot see (head turned away) takes the
     visible side's values (``addon/tracking/visibility.py``; report ``visibility``: the frames inferred).
+    A method that writes the whole mesh (``cyclegan`` with ``cyclegan_output="meshcache"``) also writes a
+    PC2 file next to ``blend_path`` (the .blend the scene will be saved as; default the open file) and
+    plays it with a Mesh Cache modifier whose path is relative to it (report ``mesh_cache``).
     Returns the report (channels keyed, frames keyed, unmatched channels, frames with no face).
     """
     import bpy
@@ -246,6 +249,10 @@ def retarget(tracks: Tracks, target, *, mapping: Mapping | str | os.PathLike | N
     report["keys"] = record.keys
     report["cancelled"] = record.cancelled
     report["take"] = None if record.cancelled else next(iter(record.takes.names.values()), None)
+    if curves.mesh_cache is not None and not record.cancelled:
+        from . import meshcache
+        report["mesh_cache"] = meshcache.apply(_object(target), *curves.mesh_cache, blend=blend_path,
+                                               take=report["take"])
     if audio and not record.cancelled:
         try:
             report["audio"] = add_audio(tracks.source, scene=scene, frame_start=scene.frame_start + frame_offset)

@@ -12,6 +12,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import bpy
 from bpy.props import IntProperty
 from bpy.types import Operator
 
@@ -130,6 +131,9 @@ class BakeJob:
             first, last = cliprange.scene_window(tracks.times, start, end, fps, scene.frame_start, shift)
             curves = cliprange.trim_curves(curves, first, last, (start, end))
         check_curves(curves)        # keys F-Curves can hold, inside Blender's frame range (as the CLI's bake)
+        if curves.mesh_cache is not None and not bpy.data.filepath:
+            raise InputError(f"'{item.object.name}': the Mesh Cache output writes a PC2 file next to the .blend: "
+                             f"save the .blend first (or choose the Shape Keys output)")
         missing = convert.missing_targets(mapping, character) if mapping is not None else []
         return BakePlan(item.object.name, curves, missing)
 
@@ -181,6 +185,12 @@ class BakeJob:
             self.cancelled = True
             raise
         self.finished = True
+        take = next(iter(self.record.takes.names.values()), None)
+        for plan in self.plans:     # a whole-mesh method's cache, played over the keys just baked
+            if plan.curves.mesh_cache is not None:
+                from . import meshcache
+                plan.curves.report["mesh_cache"] = meshcache.apply(bpy.data.objects[plan.target],
+                                                                   *plan.curves.mesh_cache, take=take)
         return True
 
     def run(self) -> "BakeJob":
@@ -212,6 +222,8 @@ class BakeJob:
                 text += f", {len(rep['mirrored'])} mirrored names matched by side"
             if rep.get("unknown_sources"):
                 text += f", unknown source channels {', '.join(rep['unknown_sources'][:6])} (drive nothing)"
+            if rep.get("mesh_cache"):
+                text += f", mesh cache {Path(rep['mesh_cache']['file']).name}"
             if plan.missing:
                 text += f", missing controls {', '.join(convert.short_name(k) for k in plan.missing[:6])}"
             parts.append(text)

@@ -53,7 +53,10 @@ def trim_curves(curves: TargetCurves, first: int, last: int, clip_frames: tuple[
         s, e = clip_frames
         report["range"] = [s, e]
         report["frames_without_face"] = [f for f in report.get("frames_without_face", []) if s <= f <= e]
-    return replace(curves, frames=curves.frames[keep], values=values, report=report)
+    mesh = curves.mesh_cache
+    if mesh is not None:
+        mesh = (mesh[0][keep], mesh[1][keep])
+    return replace(curves, frames=curves.frames[keep], values=values, report=report, mesh_cache=mesh)
 
 
 def clip_frame(times, scene_frame: float, scene_fps: float, start_frame: int, frame_offset: float,

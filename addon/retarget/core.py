@@ -123,6 +123,9 @@ class TargetCurves:
     controls: list[Control]
     values: np.ndarray
     report: dict
+    # a method that writes the whole mesh (cyclegan's mesh-cache output): (frames (M,), (M, V, 3)
+    # object-space vertex positions at scene frames; NaN rows: no face), else None
+    mesh_cache: tuple | None = None
 
 
 @dataclass
@@ -176,6 +179,7 @@ class Solution:
     report: dict = field(default_factory=dict)
     rotation: dict | None = None
     filter_names: list[str] | None = None   # per column the name the filter reads its region from
+    vertices: np.ndarray | None = None      # (frames, V, 3) the whole mesh per frame (cyclegan's mesh cache)
 
 
 class Method:
@@ -312,7 +316,8 @@ def solve_track(method: Method, tracks: Tracks, track: Track, options: RetargetO
     controls = list(sol.controls) + rot_controls
     values = np.column_stack([sol.values, *rot_values]) if rot_values else sol.values
     report = {"visibility": vis.report() if vis is not None else None, **pre_report, **sol.report}
-    return Solution(controls, values.reshape(source.frame_count, len(controls)), report, columns)
+    return Solution(controls, values.reshape(source.frame_count, len(controls)), report, columns,
+                    vertices=sol.vertices)
 
 
 def smooth_outputs(values: np.ndarray, times: np.ndarray, names: list[str], options: RetargetOptions,
@@ -362,5 +367,12 @@ def retarget(tracks: Tracks, character: Character | Method, *, track_id: int | s
         "frames_without_face": np.flatnonzero(~present).tolist(),
         **sol.report,
     }
-    return TargetCurves(method.character.name, frames, sol.controls, scene_values.astype(np.float32), report)
+    mesh_cache = None
+    if sol.vertices is not None:          # the whole mesh, resampled to scene frames as the keys are
+        n = len(sol.vertices)
+        _, verts = to_scene_frames(tracks.times, sol.vertices.reshape(n, -1), fps, options.frame_offset,
+                                   options.start_frame)
+        mesh_cache = (frames, verts.reshape(len(frames), -1, 3).astype(np.float32))
+    return TargetCurves(method.character.name, frames, sol.controls, scene_values.astype(np.float32), report,
+                        mesh_cache)
 

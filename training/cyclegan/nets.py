@@ -4,6 +4,12 @@
   transposed-conv up-samplings, c7s1-3 (reflection padding, instance norm), ``tanh`` output: as the
   paper's, with ``ngf`` (default 8) instead of 64 filters and 4 blocks instead of 6/9.
 - ``MaskedGenerator``: G_A→B limited to the texels (and channels) the character's poses move.
+- ``BasisGenerator``: G_A→B (the default) as a convolutional encoder of the crop that predicts one
+  value per control of the character, each squashed into its slider range, decoded *linearly inside
+  the network* to the position map: the blend of the controls' own maps. Its output is still the
+  character's position map (what the issue asks of G_A→B), but every map it can produce is one the
+  rig makes, so the shape-key projection reproduces it and it cannot fold a face: what is left of
+  either comes from the position-map codec's round trip (decode of an encoded key blend).
 - ``PatchDiscriminator``: the 70×70 PatchGAN's C64-C128-C256-C512 pattern at ``ndf`` (16) filters and
   three stride-2 layers, one real/fake score per patch (LSGAN targets 1 / 0).
 - ``VertexCritic``: the 3D discriminator: an MLP on the displacements of a fixed set of vertices
@@ -60,6 +66,40 @@ class MaskedGenerator(nn.Module):
 
     def forward(self, x):
         return self.generator(x) * self.reach
+
+
+class BasisGenerator(nn.Module):
+    """G_A→B with a basis output layer: crop (N, 3, s, s) → encoder (four stride-2 convolutions, ``nf``
+    to 4·``nf`` filters, instance norm, a 4×4 average pool and two linear layers) → one logit per
+    control → value ``lo + (hi - lo) · sigmoid`` within the control's slider range → map
+    ``offset + Σ value · basis`` (``basis`` (C, 3, S, S): each control's map per unit of its value in
+    network units; ``offset`` the neutral's map, zero for displacement maps). ``coefficients`` gives
+    the control values themselves."""
+
+    def __init__(self, basis: torch.Tensor, lo: torch.Tensor, hi: torch.Tensor, offset: torch.Tensor | None = None,
+                 in_ch: int = 3, nf: int = 16, hidden: int = 128):
+        super().__init__()
+        self.register_buffer("basis", basis.clone().float())
+        self.register_buffer("lo", lo.clone().float())
+        self.register_buffer("span", (hi - lo).clone().float())
+        self.register_buffer("offset", torch.zeros_like(basis[:1]) if offset is None else offset.clone().float())
+        ch = [in_ch, nf, 2 * nf, 4 * nf, 4 * nf]
+        layers = []
+        for i in range(4):
+            layers += [nn.Conv2d(ch[i], ch[i + 1], 4, stride=2, padding=1)]
+            if i:
+                layers += [nn.InstanceNorm2d(ch[i + 1])]
+            layers += [nn.LeakyReLU(0.2, True)]
+        layers += [nn.AdaptiveAvgPool2d(4), nn.Flatten(), nn.Linear(4 * nf * 16, hidden), nn.LeakyReLU(0.2, True),
+                   nn.Linear(hidden, len(basis))]
+        self.encoder = nn.Sequential(*layers)
+
+    def coefficients(self, x):
+        return self.lo + self.span * torch.sigmoid(self.encoder(x))
+
+    def forward(self, x):
+        w = self.coefficients(x)
+        return self.offset + torch.einsum("nc,cxyz->nxyz", w, self.basis)
 
 
 class PatchDiscriminator(nn.Module):

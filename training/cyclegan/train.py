@@ -17,9 +17,12 @@ Unpaired translation as in Zhu et al. 2017 (CycleGAN), on 64-128 px images:
 - a **landmark loss** in the forward cycle: the character's mouth opening, eyelid openings and lip
   corner heights measured at its landmark vertices on G_A→B(a) against the human's on crop a, the
   human's measured in ICT units (``crops.ict_spans``) and put on the character's own range
-  (``--landmark``, 10; the mouth counts ``--mouth-weight`` 2 times an eyelid or a lip corner);
-- G_A→B's output is scaled per texel by the largest value the character's poses give it
-  (``nets.MaskedGenerator``): texels no pose moves stay at the neutral.
+  (``--landmark``, 30; the mouth counts ``--mouth-weight`` 3 times an eyelid or a lip corner);
+- G_A→B (``--generator basis``, the default) predicts one value per control within its slider range
+  and decodes them linearly, inside the network, to the blend of the controls' own position maps
+  (``nets.BasisGenerator``): its output is a position map the rig can make (the shape-key projection
+  reproduces the decoded mesh up to the codec's own round trip, which is also all that can fold it). ``--generator resnet``: the paper's ResNet generator, its output
+  scaled per texel by the largest value the character's poses give it (``nets.MaskedGenerator``).
 
 ``--minutes`` is a wall-clock budget: training stops after it (or ``--steps``), keeps the generator
 with the lowest landmark error on the un-augmented crops and exports it (``generator.onnx``, opset
@@ -196,6 +199,11 @@ def settings_key(args) -> str:
     keep = {k: getattr(args, k) for k in ("ngf", "blocks", "ndf", "batch", "cycle", "identity", "landmark",
                                           "critic", "seed", "lr", "mouth_weight")}
     keep["masked"] = 1
+    keep["generator"] = getattr(args, "generator", "resnet")
+    if getattr(args, "cycle_a", None) is not None:
+        keep["cycle_a"] = args.cycle_a
+    if keep["generator"] == "basis":
+        keep["enc_nf"] = args.enc_nf
     return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -244,13 +252,19 @@ class Trainer:
         torch.manual_seed(args.seed)
         self.gen = torch.Generator().manual_seed(args.seed)
         self.reach = (self.b.abs().amax(0, keepdim=True) * 1.1).clamp(0, 1)
-        self.G_ab = nets.MaskedGenerator(nets.ResnetGenerator(ngf=args.ngf, blocks=args.blocks), self.reach)
+        self.basis_maps = self._basis_maps()
+        self.G_ab = self.make_generator()
         self.G_ba = nets.ResnetGenerator(ngf=args.ngf, blocks=args.blocks)
         self.D_a = nets.PatchDiscriminator(ndf=args.ndf)
         self.D_b = nets.PatchDiscriminator(ndf=args.ndf)
         self.D_3 = nets.VertexCritic(len(self.char.critic_ids))
         for net in (self.G_ab, self.G_ba, self.D_a, self.D_b, self.D_3):
             nets.init_weights(net)
+        if args.generator == "basis":                 # start near the neutral (every control near its 0)
+            with torch.no_grad():
+                last = self.G_ab.encoder[-1]
+                rest = ((torch.zeros(()) - self.G_ab.lo) / self.G_ab.span.clamp_min(1e-9)).clamp(0.02, 0.98)
+                last.bias.copy_(torch.log(rest / (1 - rest)))
         betas = (0.5, 0.999)
         self.opt_g = torch.optim.Adam(list(self.G_ab.parameters()) + list(self.G_ba.parameters()), args.lr, betas=betas)
         self.opt_d = torch.optim.Adam(list(self.D_a.parameters()) + list(self.D_b.parameters()) +
@@ -258,10 +272,30 @@ class Trainer:
         self.pool_a, self.pool_b, self.pool_3 = nets.ImagePool(), nets.ImagePool(seed=1), nets.ImagePool(seed=2)
         self.step, self.epoch, self.seconds = 0, 0, 0.0
         self.best, self.best_state, self.history = float("inf"), None, []
+        # the A→B→A cycle's weight (a fraction of --cycle): a crop cannot be rebuilt from a handful of
+        # control values, so for the basis generator it only asks them to carry what the crop shows
+        self.cycle_a = (0.1 if args.generator == "basis" else 1.0) if args.cycle_a is None else args.cycle_a
         self.key = settings_key(args)
         self.steps_per_epoch = max(1, max(len(self.a), len(self.b)) // args.batch)
         self.preview_ids = self._preview_ids()
         self.frame = front_frame(self.codec.neutral)
+
+    def _basis_maps(self) -> torch.Tensor:
+        """(C, 3, S, S) each control's position map per unit of its value, in network units (the codec
+        is linear: encode(neutral + basis_c) - encode(neutral))."""
+        basis = np.asarray(self.data["basis"], np.float64)
+        zero = self.codec.encode(self.codec.neutral)
+        maps = np.stack([self.codec.encode(self.codec.neutral + b) - zero for b in basis])
+        return torch.from_numpy(np.ascontiguousarray(maps.transpose(0, 3, 1, 2) / self.map_scale).astype(np.float32))
+
+    def make_generator(self):
+        args = self.args
+        if args.generator == "basis":
+            r = torch.from_numpy(np.asarray(self.data["ranges"], np.float32))
+            zero = self.codec.encode(self.codec.neutral).transpose(2, 0, 1)[None] / self.map_scale
+            return nets.BasisGenerator(self.basis_maps, r[:, 0], r[:, 1], torch.from_numpy(zero.astype(np.float32)),
+                                       nf=args.enc_nf)
+        return nets.MaskedGenerator(nets.ResnetGenerator(ngf=args.ngf, blocks=args.blocks), self.reach)
 
     # -- checkpoints -----------------------------------------------------------------------------
     def nets(self) -> dict:
@@ -318,10 +352,12 @@ class Trainer:
         loss["gan_b"] = nets.lsgan(self.D_b(fake_b), True)
         loss["gan_a"] = nets.lsgan(self.D_a(fake_a), True)
         loss["gan_3d"] = nets.lsgan(self.D_3(self.char.critic_input(fake_b)), True) * args.critic
-        loss["cycle"] = ((rec_a - real_a).abs().mean() + (rec_b - real_b).abs().mean()) * args.cycle
-        if args.identity > 0:
-            loss["identity"] = ((self.G_ab(real_b) - real_b).abs().mean() +
-                                (self.G_ba(real_a) - real_a).abs().mean()) * args.identity
+        loss["cycle"] = ((rec_a - real_a).abs().mean() * self.cycle_a + (rec_b - real_b).abs().mean()) * args.cycle
+        if args.identity > 0:      # G_A→B's half only for the image generator (a basis encoder reads crops)
+            idt = (self.G_ba(real_a) - real_a).abs().mean()
+            if args.generator != "basis":
+                idt = idt + (self.G_ab(real_b) - real_b).abs().mean()
+            loss["identity"] = idt * args.identity
         err = (self.char.signals(fake_b) - target) * self.sig_weight
         loss["landmark"] = (err ** 2).mean() * args.landmark
         total = sum(loss.values())
@@ -442,7 +478,7 @@ class Trainer:
         import warnings
 
         import onnxruntime as ort
-        g = nets.MaskedGenerator(nets.ResnetGenerator(ngf=self.args.ngf, blocks=self.args.blocks), self.reach)
+        g = self.make_generator()
         g.load_state_dict(self.best_state)
         g.eval()
         s = self.codec.size
@@ -452,7 +488,8 @@ class Trainer:
             warnings.simplefilter("ignore")
             torch.onnx.export(g, (torch.zeros(1, 3, s, s),), str(tmp), dynamo=False, opset_version=17,
                               input_names=["crop"], output_names=["map"],
-                              dynamic_axes={"crop": {0: "n", 2: "h", 3: "w"}, "map": {0: "n", 2: "h", 3: "w"}})
+                              dynamic_axes={"crop": {0: "n"}, "map": {0: "n"}} if self.args.generator == "basis"
+                              else {"crop": {0: "n", 2: "h", 3: "w"}, "map": {0: "n", 2: "h", 3: "w"}})
         os.replace(tmp, path)
         sess = ort.InferenceSession(str(path), providers=["CPUExecutionProvider"])
         x = self.a[:8]
@@ -472,8 +509,9 @@ class Trainer:
                 "blend": str(d.get("blend", "")), "videos": [str(v) for v in d["videos"]],
                 "map_size": int(s), "crop_size": int(self.crops.shape[1]), "map_scale": self.map_scale,
                 "values": str(d["values"]), "generator_sha256": M.sha256(path), "opset": 17,
-                "settings": {k: getattr(self.args, k) for k in ("ngf", "blocks", "ndf", "batch", "cycle", "identity",
+                "settings": {**{k: getattr(self.args, k) for k in ("generator", "enc_nf", "ngf", "blocks", "ndf", "batch", "cycle", "identity",
                                                                 "landmark", "critic", "mouth_weight", "lr", "seed", "minutes")},
+                             "cycle_a": self.cycle_a},
                 "training": {"steps": self.step, "epochs": self.epoch, "steps_this_run": steps_this_run,
                              "minutes": round(self.seconds / 60, 2), "seconds_this_run": round(seconds, 1),
                              "threads": torch.get_num_threads(), "crops": int(len(self.a)), "maps": int(len(self.b))},
@@ -518,10 +556,19 @@ def model_card(meta: dict, history: list) -> str:
         "Cycle-Consistent Adversarial Networks* (ICCV 2017).",
         "",
         "## How it was made",
-        f"`training/cyclegan/train.py` (torch CPU, {t['threads']} thread(s)): ResNet generators (ngf {s['ngf']}, "
-        f"{s['blocks']} blocks), PatchGAN discriminators (ndf {s['ndf']}), a vertex critic on 256 decoded vertices; "
-        f"LSGAN, cycle ×{s['cycle']}, identity ×{s['identity']}, landmark ×{s['landmark']} (mouth ×{s['mouth_weight']}), "
-        f"3D critic ×{s['critic']}; G_A→B limited to the texels the character's poses move; "
+        f"`training/cyclegan/train.py` (torch CPU, {t['threads']} thread(s)): " +
+        (f"G_A→B a basis generator: a convolutional encoder of the crop ({s.get('enc_nf')} to {4 * (s.get('enc_nf') or 0)} "
+         "filters) predicts one value per control of the character within its slider range, and its output layer "
+         "decodes them linearly to the blend of the controls' own position maps, so the map it writes is always one "
+         "the rig can make (this is a design choice of the generator: the issue asks for a generator producing the "
+         "character's position map; the paper's ResNet generator is `--generator resnet`); G_B→A a ResNet "
+         f"generator (ngf {s['ngf']}, {s['blocks']} blocks)" if s.get("generator") == "basis" else
+         f"ResNet generators (ngf {s['ngf']}, {s['blocks']} blocks), G_A→B limited to the texels the character's "
+         "poses move") +
+        f", PatchGAN discriminators (ndf {s['ndf']}), a vertex critic on 256 decoded vertices; "
+        f"LSGAN, cycle ×{s['cycle']}" + (f" (the A→B→A cycle {s['cycle_a']:g} of it)" if s.get("cycle_a") is not None else "") +
+        f", identity ×{s['identity']}, landmark ×{s['landmark']} (mouth ×{s['mouth_weight']}), "
+        f"3D critic ×{s['critic']}; "
         f"Adam {s['lr']}, batch {s['batch']}, seed {s['seed']}. {t['steps']} steps, {t['epochs']} epochs, "
         f"{t['minutes']} min in all. Exported at opset {meta['opset']}; sha256 `{meta['generator_sha256']}`.",
         "",
@@ -546,14 +593,20 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--minutes", type=float, default=30.0, help="wall-clock budget (default 30)")
     p.add_argument("--steps", type=int, default=0, help="stop after this many steps (0: the budget only)")
     p.add_argument("--batch", type=int, default=4)
+    p.add_argument("--generator", choices=("basis", "resnet"), default="basis",
+                   help="G_A→B: a crop encoder whose output layer blends the character's control maps (default; "
+                   "every map is one the rig makes) or the paper's ResNet image generator")
+    p.add_argument("--enc-nf", type=int, default=16, help="the basis generator's encoder filters")
     p.add_argument("--ngf", type=int, default=8)
     p.add_argument("--blocks", type=int, default=4)
     p.add_argument("--ndf", type=int, default=16)
     p.add_argument("--cycle", type=float, default=10.0)
+    p.add_argument("--cycle-a", type=float, default=None, help="the A→B→A cycle's share of --cycle (default 0.1 "
+                   "for the basis generator, whose few control values cannot rebuild a crop; 1 for resnet)")
     p.add_argument("--identity", type=float, default=0.5)
-    p.add_argument("--landmark", type=float, default=10.0)
+    p.add_argument("--landmark", type=float, default=30.0)
     p.add_argument("--critic", type=float, default=1.0)
-    p.add_argument("--mouth-weight", type=float, default=2.0, help="the mouth opening's weight in the landmark "
+    p.add_argument("--mouth-weight", type=float, default=3.0, help="the mouth opening's weight in the landmark "
                    "loss, against 1 for each eyelid and lip corner (lip sync first)")
     p.add_argument("--lr", type=float, default=2e-4)
     p.add_argument("--seed", type=int, default=0)

@@ -6,7 +6,10 @@ landmarks place it: ``crops.align``, exactly as in training), runs the generator
 (onnxruntime), decodes the predicted position map to the character's vertices and projects them
 onto its controls: the least-squares blend of each control's displacement, every value within its
 slider range (non-negative for 0..1 shape keys), optionally only the controls the user keeps. The
-result is ordinary key values, filtered and baked as every method's. bpy-free.
+result is ordinary key values, filtered and baked as every method's. With ``cyclegan_output``
+"meshcache" the decoded mesh itself is handed on too (``Solution.vertices``): the bake writes it to a
+PC2 file next to the .blend and plays it with a Mesh Cache modifier over the keys
+(``operators/meshcache.py``). bpy-free.
 """
 from __future__ import annotations
 
@@ -44,6 +47,12 @@ class CycleganMethod(Method):
     options = (
         Option("model", "path", "", "folder of a trained cyclegan model (cli.py character train-cyclegan "
                "--out DIR)", label="Model"),
+        Option("cyclegan_output", "enum", "shapekeys", "what the predicted mesh becomes: the shape-key projection "
+               "(editable keys, filtered and baked as usual) or a mesh cache (every vertex as the network made it: a "
+               "PC2 file next to the .blend and a Mesh Cache modifier over the projected keys)", label="Output",
+               choices=(("shapekeys", "Shape Keys", "the least-squares projection onto the shape keys: editable keys"),
+                        ("meshcache", "Mesh Cache", "every vertex as predicted: a PC2 file next to the .blend, played "
+                         "by a Mesh Cache modifier (the projected keys are baked under it)"))),
         Option("cyclegan_keep", "str", "", "only these controls move (comma-separated shape-key names; "
                "empty: all)", label="Keep Controls"),
     )
@@ -97,7 +106,11 @@ class CycleganMethod(Method):
         resid = np.linalg.norm((self.model.reconstruct(values) - verts).reshape(len(verts), -1), axis=1)
         rel = resid / np.maximum(disp, 1e-12)
         report = dict(self.build_report)
-        report["cyclegan"] = dict(report["cyclegan"], frames=int(len(frames)),
+        vertices = None
+        if self.settings_["cyclegan_output"] == "meshcache":
+            vertices = np.full((source.frame_count, *verts.shape[1:]), np.nan, np.float32)
+            vertices[frames] = verts
+        report["cyclegan"] = dict(report["cyclegan"], frames=int(len(frames)), output=self.settings_["cyclegan_output"],
                                   network_ms_per_frame=round(1000 * t_net / max(len(frames), 1), 2),
                                   projection_residual_median=float(np.median(rel)) if len(rel) else None)
-        return Solution(list(self.controls), out, report)
+        return Solution(list(self.controls), out, report, vertices=vertices)

@@ -95,3 +95,25 @@ def test_trainer_signals_match_the_features_module():
     want = F.geometric_features(pts)[:, C.SIGNAL_INDEX]
     got = signal_values(torch.from_numpy(pts[:, [F.L[n] for n in POINTS]]), list(POINTS)).numpy()
     assert np.abs(got - want).max() < 1e-5
+
+
+def test_basis_generator_writes_only_blends_of_the_controls_maps_within_their_ranges():
+    torch = pytest.importorskip("torch", reason="torch (training only) is not installed")
+    from training.cyclegan import nets
+    gen = torch.Generator().manual_seed(0)
+    basis = torch.randn(3, 3, 16, 16, generator=gen)
+    lo, hi = torch.tensor([0.0, 0.0, -1.0]), torch.tensor([1.0, 0.5, 1.0])
+    offset = torch.randn(1, 3, 16, 16, generator=gen)
+    g = nets.BasisGenerator(basis, lo, hi, offset, nf=4)
+    x = torch.rand(6, 3, 64, 64, generator=gen) * 2 - 1
+    with torch.no_grad():
+        w = g.coefficients(x)
+        y = g(x)
+    assert y.shape == (6, 3, 16, 16)
+    assert (w >= lo).all() and (w <= hi).all()
+    want = offset + torch.einsum("nc,cxyz->nxyz", w, basis)
+    assert torch.allclose(y, want, atol=1e-5)
+    # a least-squares fit on the basis gives the coefficients back: the map is in the controls' span
+    a = basis.reshape(3, -1).double()
+    got = torch.linalg.lstsq(a.T, (y - offset).reshape(6, -1).double().T).solution.T
+    assert torch.allclose(got, w.double(), atol=1e-4)

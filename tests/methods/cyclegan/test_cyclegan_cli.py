@@ -31,7 +31,7 @@ def trained(koala, obama, tmp_path_factory):
     root = tmp_path_factory.mktemp("cyclegan")
     out = root / "model"
     proc = run_cli("character", "train-cyclegan", "--blend", str(koala), "--target", "koala", "--video", str(obama),
-                   "--out", str(out), "--minutes", "2", "--steps", "12", "--samples", "60", "--cache",
+                   "--out", str(out), "--minutes", "2", "--steps", "12", "--samples", "60", "--size", "64", "--cache",
                    str(root / "cache"), "--quiet")
     assert proc.returncode == 0, proc.stderr[-3000:]
     return out, root, proc
@@ -59,7 +59,7 @@ def test_train_writes_an_onnx_model_card_previews_and_a_checkpoint(trained):
 def test_train_resumes_from_its_checkpoint(trained, koala, obama):
     out, root, _ = trained
     proc = run_cli("character", "train-cyclegan", "--blend", str(koala), "--target", "koala", "--video", str(obama),
-                   "--out", str(out), "--minutes", "2", "--steps", "3", "--samples", "60", "--cache",
+                   "--out", str(out), "--minutes", "2", "--steps", "3", "--samples", "60", "--size", "64", "--cache",
                    str(root / "cache"), "--quiet")
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "resumed from checkpoint.pt" in proc.stderr
@@ -90,3 +90,39 @@ def test_cyclegan_refuses_a_missing_model(koala, obama, tmp_path):
     assert_input_error(run_cli(*base, "--model", str(tmp_path / "nope")), "model folder not found")
     assert_input_error(run_cli("character", "train-cyclegan", "--blend", str(koala), "--target", "koala", "--video",
                                str(tmp_path / "none.mp4"), "--out", str(tmp_path / "m")), "--video not found")
+
+
+def test_meshcache_output_writes_a_pc2_next_to_the_blend_played_by_a_relative_modifier(trained, koala, obama):
+    out, root, _ = trained
+    folder = root / "meshcache"
+    folder.mkdir()
+    report = folder / "r.json"
+    proc = run_cli("retarget", "--blend", str(koala), "--video", str(obama), "--target", "koala", "--method",
+                   "cyclegan", "--model", str(out), "--cyclegan-output", "meshcache", "--out", str(folder / "o.blend"),
+                   "--report", str(report), "--no-audio")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    target = json.loads(report.read_text())["targets"][0]
+    cache = target["mesh_cache"]
+    pc2 = folder / cache["file"].rsplit("/", 1)[-1]
+    assert pc2.is_file() and pc2.suffix == ".pc2" and pc2.parent == folder
+    from mimic.operators.meshcache import MODIFIER, read_pc2
+    head, verts = read_pc2(pc2)
+    import bpy
+    bpy.ops.wm.open_mainfile(filepath=str(folder / "o.blend"))
+    obj = bpy.data.objects["koala"]
+    mod = obj.modifiers[MODIFIER]
+    assert mod.type == "MESH_CACHE" and mod.cache_format == "PC2"
+    assert mod.filepath == "//" + pc2.name                      # relative to the .blend, beside it
+    assert head["points"] == len(obj.data.vertices) == cache["vertices"]
+    assert head["samples"] == cache["frames"] >= target["frames_keyed"] > 40     # one sample per scene frame
+    assert np.isfinite(verts).all()
+    # the modifier plays sample i at scene frame frame_start + i
+    scene = bpy.context.scene
+    for i in (0, head["samples"] // 2, head["samples"] - 1):
+        scene.frame_set(int(mod.frame_start) + i)
+        ev = obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh()
+        got = np.array([v.co[:] for v in ev.vertices], np.float32)
+        obj.evaluated_get(bpy.context.evaluated_depsgraph_get()).to_mesh_clear()
+        assert np.abs(got - verts[i]).max() < 1e-5, i
+    # the shape-key projection is baked under it: switching the modifier off shows the keys
+    assert obj.data.shape_keys.animation_data.action is not None
