@@ -47,6 +47,7 @@ _package.ensure()
 from mimic.addon.dev.benchmark import write_section  # noqa: E402
 from mimic.addon.methods.exprgen import features as F  # noqa: E402
 from mimic.addon.retarget import core  # noqa: E402
+from mimic.addon.dev.metrics import pearson  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "data"
 CHARACTERS = (("ict_head", "ict_head.blend"), ("valid_asian_f1_head", "valid_asian_f1_head.blend"),
@@ -64,12 +65,6 @@ SIDE_MOTION = 0.01       # inter-ocular distances: least std of both of the acto
 PAIRS = (("eyelid_opening_left", "eyelid_opening_right"), ("lip_corner_height_left", "lip_corner_height_right"),
          ("brow_height_left", "brow_height_right"))
 
-
-def pearson(a: np.ndarray, b: np.ndarray) -> float:
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 3 or np.std(a[ok]) < 1e-9 or np.std(b[ok]) < 1e-9:
-        return float("nan")
-    return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
 def human_signals(tracks) -> tuple[dict, dict]:

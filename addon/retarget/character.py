@@ -76,6 +76,18 @@ class Character:
                 return c
         return None
 
+    def find_all(self, keys, missing) -> list[Control]:
+        """The controls with ``keys`` (those a stored library or model was made for), in order; a key the
+        character no longer has raises InputError(``missing(key)``)."""
+        from ..errors import InputError
+        out = []
+        for key in keys:
+            c = self.find(key)
+            if c is None:
+                raise InputError(missing(key))
+            out.append(c)
+        return out
+
     def shape_keys(self) -> list[Control]:
         return [c for c in self.controls if c.kind == SHAPE_KEY]
 

@@ -39,14 +39,8 @@ _package.ensure()
 from mimic.addon.methods.cyclegan import crops as C  # noqa: E402
 from mimic.addon.methods.cyclegan.model import CycleganModel  # noqa: E402
 from mimic.addon.methods.exprgen import features as F  # noqa: E402
+from mimic.addon.dev.metrics import pearson  # noqa: E402
 
-
-def pearson(a, b) -> float:
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 3 or a[ok].std() < 1e-12 or b[ok].std() < 1e-12:
-        return float("nan")
-    return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
 def _pt(model: CycleganModel, verts: np.ndarray, name: str) -> np.ndarray:

@@ -61,6 +61,7 @@ from mimic.addon.methods.cyclegan import model as M  # noqa: E402
 from mimic.addon.methods.cyclegan.posmap import PositionMap  # noqa: E402
 from mimic.addon.methods.cyclegan.render import front_frame, render  # noqa: E402
 from mimic.addon.methods.exprgen import features as F  # noqa: E402
+from mimic.addon.dev.metrics import pearson  # noqa: E402
 from training.cyclegan import nets  # noqa: E402
 
 CRITIC_VERTICES = 256
@@ -206,13 +207,6 @@ def settings_key(args) -> str:
         keep["enc_nf"] = args.enc_nf
     return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
 
-
-def pearson(a, b) -> float:
-    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 3 or a[ok].std() < 1e-12 or b[ok].std() < 1e-12:
-        return float("nan")
-    return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
 class Trainer:

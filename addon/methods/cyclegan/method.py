@@ -69,13 +69,9 @@ class CycleganMethod(Method):
                              f"(cli.py character train-cyclegan --blend B --target {character.name} --video V "
                              f"--out DIR)")
         model = CycleganModel.load(settings["model"])
-        controls = []
-        for key in model.keys:
-            c = character.find(key)
-            if c is None:
-                raise InputError(f"the cyclegan model {settings['model']} was trained for '{model.character}': "
-                                 f"control {key} is not on '{character.name}' (train one for this character)")
-            controls.append(c)
+        controls = character.find_all(model.keys, lambda key: (
+            f"the cyclegan model {settings['model']} was trained for '{model.character}': control {key} is not on "
+            f"'{character.name}' (train one for this character)"))
         vertices = getattr(getattr(obj, "data", None), "vertices", None)
         if vertices is not None and len(vertices) != len(model.codec.neutral):
             raise InputError(f"the cyclegan model {settings['model']} is for a mesh of {len(model.codec.neutral)} "

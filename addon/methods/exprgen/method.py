@@ -53,13 +53,9 @@ def _check_library(character, library) -> list:
     if library is None:
         raise InputError(f"'{character.name}': exprgen needs the character's pose library "
                          f"(built by the Blender layer: api.prepare / cli.py character prepare)")
-    controls = []
-    for key in library.keys:
-        c = character.find(key)
-        if c is None:
-            raise InputError(f"the pose library of '{character.name}' is stale: control {key} no longer exists "
-                             f"(rebuild it: cli.py character prepare)")
-        controls.append(c)
+    controls = character.find_all(library.keys, lambda key: (
+        f"the pose library of '{character.name}' is stale: control {key} no longer exists "
+        f"(rebuild it: cli.py character prepare)"))
     # essential: what the features need, not a fixed list: the face frame's points (the four eye
     # corners: origin, axes, scale) and the points of at least one primary signal (a face without a
     # mouth or a nose, e.g. bar brows and sphere eyes, is driven through the signals it has)
