@@ -208,6 +208,8 @@ def atomic_paths(*targets: str | os.PathLike, verify: Callable[[Path, Path], Non
             _fsync_file(tmp)
             if verify is not None:
                 verify(tmp, t)
+        if _TERMINATED:                    # asked to stop earlier, even if that interrupt was swallowed
+            raise KeyboardInterrupt("terminated before the output was committed")
         with _signals_blocked():
             for t, tmp in zip(paths, temps):
                 current = t
@@ -376,7 +378,15 @@ def save_blend(target: str | os.PathLike, *, reopen: bool = False) -> Path:
 
 # --- signals --------------------------------------------------------------------------------
 
+_TERMINATED = False     # a SIGTERM / SIGHUP came: no output is committed from then on
+
+
 def _on_terminate(signum, frame):
+    """Raise ``KeyboardInterrupt``, and remember it: code outside Mimic can swallow the interrupt (Blender's
+    start-up scripts catch everything while ``import bpy`` loads them), so ``atomic_paths`` refuses to commit
+    any output of a process that was told to stop."""
+    global _TERMINATED
+    _TERMINATED = True
     raise KeyboardInterrupt(f"signal {signum}")
 
 

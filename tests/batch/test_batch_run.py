@@ -263,7 +263,7 @@ def test_sigkill_of_a_worker_while_it_saves_fails_only_its_row(season, tmp_path)
     try:
         def saving():
             return [n for n in os.listdir(o) if n.startswith(".a.blend" + atomic.MARK)]
-        assert _wait(lambda: saving() or proc.poll() is not None, 120, step=0.002)
+        assert _wait(lambda: saving() or proc.poll() is not None, 120, step=0.0005)   # the save lasts ~10 ms
         name = saving()[0]
         killed = int(atomic._TMP_RE.search(name)["pid"])
         os.kill(killed, signal.SIGKILL)

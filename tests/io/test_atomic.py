@@ -196,3 +196,32 @@ def test_sigterm_and_sigint_while_saving_remove_the_temporaries(tmp_path):
         assert proc.wait(30) == 3                            # KeyboardInterrupt reached the script
         assert temporaries(tmp_path) == [], sig
         assert atomic.blend_ok(out)
+
+
+def test_a_swallowed_sigterm_still_commits_nothing(tmp_path):
+    """Code outside Mimic may swallow the KeyboardInterrupt a SIGTERM raises (Blender's start-up scripts catch
+    everything while ``import bpy`` runs them): the process goes on, but no output is committed afterwards
+    (batch: a row stopped at its --timeout leaves no .blend behind)."""
+    code = textwrap.dedent("""
+        import os, signal, sys
+        sys.path.insert(0, sys.argv[1])
+        import _package; _package.ensure()
+        from mimic.addon.io import atomic
+        atomic.install_signal_cleanup()
+        atomic.write_text(sys.argv[2] + ".before", "ok")
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+        except BaseException:
+            pass                                     # swallowed, as a bare except elsewhere would
+        try:
+            atomic.write_text(sys.argv[2], "late")
+        except KeyboardInterrupt:
+            sys.exit(3)
+        sys.exit(0)
+    """)
+    out = tmp_path / "out.txt"
+    proc = subprocess.run([sys.executable, "-c", code, str(ROOT), str(out)], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 3, proc.stderr
+    assert (tmp_path / "out.txt.before").read_text() == "ok" and not out.exists()
+    assert temporaries(tmp_path) == []
