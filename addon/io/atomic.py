@@ -382,9 +382,10 @@ _TERMINATED = False     # a SIGTERM / SIGHUP came: no output is committed from t
 
 
 def _on_terminate(signum, frame):
-    """Raise ``KeyboardInterrupt``, and remember it: code outside Mimic can swallow the interrupt (Blender's
-    start-up scripts catch everything while ``import bpy`` loads them), so ``atomic_paths`` refuses to commit
-    any output of a process that was told to stop."""
+    """Raise ``KeyboardInterrupt``, and remember it: code outside Mimic can swallow the interrupt, so
+    ``atomic_paths`` refuses to commit any output of a process that was told to stop. Measured: a SIGTERM
+    0.25-0.35 s into ``import bpy`` has Blender print the KeyboardInterrupt and go on; the import finishes
+    and the script runs to its end."""
     global _TERMINATED
     _TERMINATED = True
     raise KeyboardInterrupt(f"signal {signum}")
