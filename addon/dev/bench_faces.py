@@ -196,16 +196,11 @@ def measure_cost(clip: Path, shot: tuple[int, int]) -> dict:
 def measure_identity(media: Path) -> dict:
     """The embedding gates: the converted model vs dlib on dlib's chips, and verification with Mimic's own
     run-time embeddings on the shared stills and obama.mp4 (``training/embedding_check.py``, as the tests)."""
-    root = str(Path(__file__).resolve().parents[2] / "training")
-    sys.path.insert(0, root)
-    try:
-        import embedding_check as check  # noqa: PLC0415
-        from .. import runtime  # noqa: PLC0415
-        model = runtime.MODELS_DIR / "face_embedding.onnx"
-        return {"dlib": check.dlib_agreement(media, model), "verification": check.verification(
-            check.mimic_faces(media, check.pictures(media)))}
-    finally:
-        sys.path.remove(root)
+    from training import embedding_check as check  # noqa: PLC0415  (the checkout's root is on sys.path)
+    from .. import runtime  # noqa: PLC0415
+    model = runtime.MODELS_DIR / "face_embedding.onnx"
+    return {"dlib": check.dlib_agreement(media, model), "verification": check.verification(
+        check.mimic_faces(media, check.pictures(media)))}
 
 
 def end_to_end(clip: Path):

@@ -278,12 +278,11 @@ class FaceTracker:
     def _follow_fit(self, image: np.ndarray, tid: int):
         """(crop from the previous landmarks, ``_fit`` result) of live track ``tid`` (reads its state only)."""
         live = self.live[tid]
-        base = roi_mod.from_landmarks(live.landmarks)
+        base, box = roi_mod.from_landmarks(live.landmarks), roi_mod.landmark_box(live.landmarks)
         # a near-profile face is often confirmed only in the crop that worked last frame or in an
         # upright one: its landmarks' own crop drifts off it
         return base, self._fit(image, base, first=[roi_mod.adjusted(base, *live.adjust), live.roi],
-                               extra=roi_mod.upright(roi_mod.landmark_box(live.landmarks)),
-                               size=roi_mod.box_side(roi_mod.landmark_box(live.landmarks)))
+                               extra=roi_mod.upright(box), size=roi_mod.box_side(box))
 
     def _landmarks(self, image, roi):
         t0 = time.perf_counter()
