@@ -83,9 +83,8 @@ class MIMIC_PT_source(_MimicPanel, Panel):
                 col.label(text=f"Starts at timecode {t.start_timecode}")
             lines = t.people.splitlines()
             faces = False
-            for n, line in enumerate(lines[:6]):      # main person first; a Face of -1 follows them
-                pid = line.split(":", 1)[0]
-                icon = state.thumbnail_icon(context.scene, pid)
+            for n, (line, pid) in enumerate(zip(lines[:6], t.people_ids)):   # main first; a Face of -1 follows them
+                icon = state.thumbnail_icon(context.scene, pid.name)
                 faces = faces or bool(icon)
                 text = line + ("  (main)" if n == 0 else "")
                 if icon:

@@ -82,16 +82,12 @@ def video_crops(path, frames: np.ndarray, landmarks: np.ndarray, size: int = CRO
     if not len(frames):
         return out
     want = {int(f): i for i, f in enumerate(frames)}
-    last = int(frames.max())
     got = 0
-    for frame in open_source(path, fps=fps):
-        i = want.get(frame.index)
-        if i is not None:
-            if np.isfinite(mats[i]).all():
-                out[i] = crop(frame.image, mats[i], size)
-            got += 1
-        if frame.index >= last:
-            break
+    for frame in open_source(path, fps=fps).frames_at(want):      # grabs the frames in between, no colour
+        i = want[frame.index]
+        if np.isfinite(mats[i]).all():
+            out[i] = crop(frame.image, mats[i], size)
+        got += 1
     if got < len(frames):
         raise InputError(f"{path}: {len(frames) - got} of the tracked frames could not be decoded again")
     return out
