@@ -106,6 +106,12 @@ def _bench(sub, name: str, help: str, description: str, *, media: str = "", char
     return p
 
 
+BONE_RANGE_HELP = ('a pose-bone channel the learned method may drive, with its range (a rig may have no limits set): '
+                   'ARMATURE:pose.bones["BONE"].CHANNEL[i]=MIN:MAX, e.g. Rig:pose.bones["jaw"].rotation_euler[0]=-0.4:0.1 '
+                   "(radians; locations in the bone's own axes). Repeatable; each applies to the target meshes its "
+                   'armature deforms and replaces the ranges stored on them (docs/exprgen.md, "Bone rigs")')
+
+
 def add_character_parser(sub, core) -> None:
     """``character prepare | train | landmarks | posmap``: a learned method's per-character set-up, headless."""
     c = sub.add_parser("character", help="prepare a character for --method exprgen: landmarks, pose library, model",
@@ -114,7 +120,7 @@ def add_character_parser(sub, core) -> None:
                                    "are cached (--cache), so 'retarget' and the sidebar reuse them.")
     csub = c.add_subparsers(dest="character_command", required=True, parser_class=_Parser, metavar="STEP")
 
-    def common(p, cache=True):
+    def common(p, cache=True, bones=True):
         p.add_argument("--blend", required=True, help="input .blend file holding the character")
         p.add_argument("--target", required=True, metavar="OBJECT", help="the character's mesh (with shape keys)")
         if cache:
@@ -123,6 +129,8 @@ def add_character_parser(sub, core) -> None:
                                 "on the object by the sidebar, else found on a neutral front render)")
             p.add_argument("--cache", default=None, metavar="DIR",
                            help="folder for pose libraries and trained models (default: Blender's user cache folder)")
+            if bones:
+                p.add_argument("--bone-range", action="append", default=[], metavar="SPEC", help=BONE_RANGE_HELP)
             p.add_argument("--samples", type=int, default=None, metavar="N",
                            help="random control mixtures in the pose library, besides each control alone "
                                 "(default: the exprgen option's, " + str(core.method_class("exprgen").settings({})
@@ -174,7 +182,7 @@ def add_character_parser(sub, core) -> None:
                                      "the actor from each --video (domain A) and train the CycleGAN (torch CPU, a "
                                      "subprocess) for --minutes of wall clock; export the best generator to ONNX with "
                                      "a model card into --out (resumable: checkpoint.pt there). Progress on stderr.")
-    common(tc)
+    common(tc, bones=False)         # its output is a mesh cache or shape keys
     tc.add_argument("--video", action="append", required=True, metavar="V", help="a clip of the actor (repeatable)")
     tc.add_argument("--out", required=True, metavar="MODEL_DIR", help="model folder (give it to retarget --model)")
     tc.add_argument("--minutes", type=float, default=30.0, help="wall-clock training budget (default 30)")
@@ -248,6 +256,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "automatically on a neutral render)")
     r.add_argument("--cache", default=None, metavar="DIR",
                    help="folder for pose libraries and trained models (default: Blender's user cache folder)")
+    r.add_argument("--bone-range", action="append", default=[], metavar="SPEC", help=BONE_RANGE_HELP)
     add_method_options(r, core)
     r.add_argument("--filter", default="oneeuro", choices=["oneeuro", "kalman", "none"], help="temporal filter (default: oneeuro)")
     r.add_argument("--filter-strength", default=None, metavar="S|REGION=S,...",
@@ -671,6 +680,30 @@ def _pairs(args) -> list[tuple[int | str | None, str]]:
     return pairs
 
 
+def _declare_bone_ranges(mimic_api, items: list[str], names) -> None:
+    """``--bone-range``: each declaration onto the given meshes its armature deforms (stored on them)."""
+    import bpy
+
+    from mimic.addon.errors import InputError
+    from mimic.addon.retarget.character import parse_bone_range
+
+    if not items:
+        return
+    per = {n: [] for n in names}
+    for item in items:
+        arm = parse_bone_range(item).object
+        hit = [n for n in names if (o := bpy.data.objects.get(n)) is not None
+               and any(m.type == "ARMATURE" and m.object is not None and m.object.name == arm for m in o.modifiers)]
+        if not hit:
+            raise InputError(f"--bone-range {item}: armature '{arm}' deforms none of the targets "
+                             f"({', '.join(names)})")
+        for n in hit:
+            per[n].append(item)
+    for n, texts in per.items():
+        if texts:
+            mimic_api.set_bone_ranges(n, texts)
+
+
 def _landmark_files(items: list[str]) -> dict[str, str]:
     from mimic.addon.errors import InputError
 
@@ -812,6 +845,7 @@ def cmd_retarget(mimic, args) -> int:
         raise InputError("--secondary needs --method exprgen (secondaries are driven through C-MLP from the "
                          "primary character's ExprGen values)")
     state = {"cache_dir": args.cache, "landmarks": _landmark_files(args.landmarks), "progress": StderrProgress()}
+    _declare_bone_ranges(api, args.bone_range, [name for _, name in pairs])
     built, skipped = {}, []
     for _, name in pairs:                         # fail before minutes of tracking
         with warnings.catch_warnings(record=True) as caught:
@@ -977,6 +1011,7 @@ def _character_library(mimic, args, obj):
         raise InputError(f"--samples must be 0 or more, got {args.samples}")
     if args.renders < 0:
         raise InputError(f"--renders must be 0 or more, got {args.renders}")
+    _declare_bone_ranges(mimic.api, args.bone_range, [obj.name])
     t0 = time.perf_counter()
     steps, path = mimic.api.pose_library(obj, cache_dir=args.cache, landmarks=files.get(obj.name),
                                          samples=args.samples, renders=args.renders, steps=True,

@@ -108,6 +108,25 @@ def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bon
     return obj, character, build_method(obj, character, method, method_options, mapping=mapping, **state)
 
 
+def set_bone_ranges(target, ranges: Iterable[str]) -> list[str]:
+    """Declare pose-bone channels a learned method (exprgen, cmlp, cyclegan's projection) may drive on
+    mesh ``target``, each with its range: ``'Rig:pose.bones["jaw"].rotation_euler[0]=-0.4:0.1'``
+    (``docs/exprgen.md``, "Bone rigs"; radians for rotations, the bone's own axes for locations). A rig
+    often has no limits set, so no channel is sampled without a declared range. The armature must
+    deform ``target`` (an Armature modifier). Kept on the object (custom property
+    ``mimic_bone_ranges``, saved with the .blend); checked first, nothing is written on bad input;
+    an empty list removes them. Returns the stored declarations."""
+    from .scene_data import set_bone_ranges as store
+    from ..addon.retarget.character import format_bone_range
+    return [format_bone_range(c) for c in store(_object(target), list(ranges))]
+
+
+def bone_ranges(target) -> list[str]:
+    """The bone ranges declared on mesh ``target`` (``set_bone_ranges``)."""
+    from .scene_data import stored_bone_ranges
+    return stored_bone_ranges(_object(target))
+
+
 def build_method(obj, character, method: str = "arkit", method_options: dict | None = None, *,
                  mapping: Mapping | None = None, primary=None, cache_dir=None, landmarks: dict | None = None,
                  progress: Callable | None = None, library_mixtures: int | None = None):

@@ -229,6 +229,13 @@ def rig_digest(obj) -> str:
             h.update(f"{d.data_path}[{d.array_index}]={d.driver.type}:{d.driver.expression}".encode())
     for m in obj.modifiers:
         h.update(f"{m.type}:{m.name}:{m.show_viewport}".encode())
+        if m.type == "ARMATURE" and m.object is not None and obj.get("mimic_bone_ranges"):
+            # declared bone channels: what a bone does is its rest placement and the skin weights
+            for b in m.object.data.bones:
+                h.update(f"{b.name}:{b.parent.name if b.parent else ''}".encode())
+                h.update(np.round(np.array(b.matrix_local, np.float64), 6).tobytes())
+            for v in obj.data.vertices:
+                h.update(np.array([(g.group, round(g.weight, 6)) for g in v.groups], np.float64).tobytes())
     return h.hexdigest()
 
 
@@ -536,7 +543,7 @@ def auto_landmarks(obj, size: int = 448, samples: int = 16, controls: Sequence[C
     if controls is None:
         from .scene_data import describe
         try:
-            controls = [c for c in describe(obj).controls if c.kind in (SHAPE_KEY, PROPERTY)]
+            controls = expression_controls(describe(obj))
         except InputError:
             controls = []
     controls = list(controls)
@@ -646,8 +653,10 @@ def default_cache_dir() -> Path:
 
 
 def expression_controls(character: Character) -> list[Control]:
-    """The controls a pose library samples: shape keys and custom properties (not head/eye pose)."""
-    return [c for c in character.controls if c.kind in (SHAPE_KEY, PROPERTY)]
+    """The controls a pose library samples: shape keys, custom properties and the bone channels
+    declared with a range (``scene_data.set_bone_ranges``); not head / eye pose."""
+    declared = set(character.declared_bones)
+    return [c for c in character.controls if c.kind in (SHAPE_KEY, PROPERTY) or c.key in declared]
 
 
 def _thumbnail_indices(values: np.ndarray, count: int) -> np.ndarray:

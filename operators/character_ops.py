@@ -4,7 +4,8 @@ library, training.
 ``mimic.landmarks_find`` (auto, from a front render), ``mimic.landmark_set`` (the vertex selected
 in Edit Mode becomes one named point), ``mimic.landmarks_clear`` (back to automatic),
 ``mimic.landmarks_load`` / ``mimic.landmarks_save`` (landmark files), ``mimic.landmarks_show``
-(marker empties on / off), ``mimic.library_build`` (modal: progress, Esc cancels; ``execute``
+(marker empties on / off), ``mimic.bone_range_add`` / ``mimic.bone_ranges_clear`` (bone channels
+the methods may drive, with ranges), ``mimic.library_build`` (modal: progress, Esc cancels; ``execute``
 builds at once) and ``mimic.character_train``. They only translate: the work is in
 ``operators/landmarks.py``, ``api.pose_library`` / ``api.build_method`` and
 ``character_analysis``. On bad input they report and leave the scene as it was.
@@ -500,5 +501,70 @@ class MIMIC_OT_character_train(_ForObject, Operator):
         return report_status(self, context, text)
 
 
+def _pose_bone_items(self, context):
+    """The pose bones of the armatures deforming the chosen target (enum items)."""
+    items = []
+    try:
+        obj = _mesh_of(_item_for(context.scene, self.object_name))
+    except Exception:
+        return [("", "(no mesh target)", "")]
+    for m in obj.modifiers:
+        if m.type == "ARMATURE" and m.object is not None:
+            items += [(f"{m.object.name}\t{b.name}", f"{m.object.name}: {b.name}", "") for b in m.object.pose.bones]
+    _pose_bone_items.cache = items or [("", "(no armature deforms it)", "")]   # Blender needs the strings kept
+    return _pose_bone_items.cache
+
+
+class MIMIC_OT_bone_range_add(_ForObject, Operator):
+    """Let the learned methods drive one channel of a bone that deforms the target, within a range
+    (a rig may have no limits set; rotations in degrees here)"""
+    bl_idname = "mimic.bone_range_add"
+    bl_label = "Add Bone Range"
+    bl_options = {'REGISTER', 'UNDO'}
+    bone: EnumProperty(name="Bone", items=_pose_bone_items)
+    channel: EnumProperty(name="Channel", items=[(f"{a}[{i}]", f"{label} {'XYZ'[i]}", "")
+                                                 for a, label in (("location", "Location"),
+                                                                  ("rotation_euler", "Rotation"),
+                                                                  ("scale", "Scale")) for i in range(3)])
+    minimum: bpy.props.FloatProperty(name="Min", default=-1.0)
+    maximum: bpy.props.FloatProperty(name="Max", default=1.0)
+
+    def invoke(self, context, event):
+        return context.window_manager.invoke_props_dialog(self)
+
+    def execute(self, context):
+        from ..addon.retarget.character import Control, BONE, format_bone_range
+        try:
+            obj = _mesh_of(_item_for(context.scene, self.object_name))
+            arm, _, bone = self.bone.partition("\t")
+            if not bone:
+                raise InputError(f"no armature deforms '{obj.name}': add an Armature modifier first")
+            lo, hi = self.minimum, self.maximum
+            if self.channel.startswith("rotation"):
+                lo, hi = math.radians(lo), math.radians(hi)
+            text = format_bone_range(Control(BONE, arm, bone, channel=self.channel, minimum=lo, maximum=hi))
+            keep = [t for t in api.bone_ranges(obj) if not t.startswith(text.rsplit("=", 1)[0] + "=")]
+            stored = api.set_bone_ranges(obj, keep + [text])
+        except Exception as exc:
+            return report_error(self, exc)
+        return report_status(self, context, f"{obj.name}: {len(stored)} bone channel(s) declared")
+
+
+class MIMIC_OT_bone_ranges_clear(_ForObject, Operator):
+    """Drive no bone channels of the target any more (its shape keys and properties only)"""
+    bl_idname = "mimic.bone_ranges_clear"
+    bl_label = "Clear Bone Ranges"
+    bl_options = {'REGISTER', 'UNDO'}
+
+    def execute(self, context):
+        try:
+            obj = _mesh_of(_item_for(context.scene, self.object_name))
+            api.set_bone_ranges(obj, [])
+        except Exception as exc:
+            return report_error(self, exc)
+        return report_status(self, context, f"{obj.name}: no bone channels declared")
+
+
 CLASSES = (MIMIC_OT_landmarks_find, MIMIC_OT_landmark_set, MIMIC_OT_landmarks_clear, MIMIC_OT_landmarks_load,
-           MIMIC_OT_landmarks_save, MIMIC_OT_landmarks_show, MIMIC_OT_library_build, MIMIC_OT_character_train)
+           MIMIC_OT_landmarks_save, MIMIC_OT_landmarks_show, MIMIC_OT_library_build, MIMIC_OT_character_train,
+           MIMIC_OT_bone_range_add, MIMIC_OT_bone_ranges_clear)

@@ -16,6 +16,7 @@ import numpy as np
 from ..addon.errors import InputError
 from ..addon.methods.cyclegan.posmap import PositionMap
 from ..addon.methods.exprgen import library as lib
+from ..addon.retarget.character import BONE
 from . import character_analysis as ca
 from . import posmap_io
 
@@ -26,7 +27,7 @@ def character_set(obj, character, size: int = 64, samples: int = 1000, cache_dir
     (``PositionMap.arrays``), ``basis`` (C, V, 3) displacement of each control from its neutral to
     its maximum (per unit of value), ``keys`` / ``ranges`` of the controls and ``landmark_ids`` (20,)."""
     from .api import pose_library
-    controls = ca.expression_controls(character)
+    controls = [c for c in ca.expression_controls(character) if c.kind != BONE]   # its basis: shape keys, properties
     if not controls:
         raise InputError(f"'{obj.name}' has no shape keys or custom properties: the cyclegan method "
                          f"projects its meshes onto them")

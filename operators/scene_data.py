@@ -5,10 +5,13 @@ in Blender; the core sees plain ``Control`` records and the baker writes back by
 """
 from __future__ import annotations
 
+import json
+
 import bpy
 import numpy as np
 
-from ..addon.retarget.character import BONE, OBJECT, PROPERTY, SHAPE_KEY, Character, Control
+from ..addon.retarget.character import (BONE, BONE_RANGE_FORM, OBJECT, PROPERTY, SHAPE_KEY, Character, Control,
+                                        format_bone_range, parse_bone_range)
 from ..addon.errors import InputError
 
 HEAD_BONE_NAMES = ("head", "Head", "HEAD", "DEF-head", "ORG-head", "head.x", "Head_M", "mixamorig:Head", "J_Bip_C_Head")
@@ -184,6 +187,73 @@ def _check_editable(obj) -> None:
                          f"the object and its data local (Object > Relations > Make Local > Selected Objects and Data)")
 
 
+BONE_RANGES = "mimic_bone_ranges"    # custom property on a mesh: JSON list of declared bone ranges
+
+
+def _deforming_armatures(obj) -> set[str]:
+    return {m.object.name for m in getattr(obj, "modifiers", ()) if m.type == "ARMATURE" and m.object is not None}
+
+
+def check_bone_ranges(obj: bpy.types.Object, texts) -> list[Control]:
+    """The declared bone channels ``texts`` (``character.parse_bone_range`` strings) of mesh ``obj``,
+    checked against the scene: the armature exists and deforms ``obj`` (an Armature modifier), the
+    bone exists, an Euler channel is not on an axis-angle bone, and no driver sets the channel."""
+    out = []
+    deformers = _deforming_armatures(obj) if obj.type == "MESH" else set()
+    for text in texts:
+        c = parse_bone_range(text)
+        arm = bpy.data.objects.get(c.object)
+        if arm is None or arm.type != "ARMATURE":
+            raise InputError(f"bone range '{text}': '{c.object}' is not an armature in the scene")
+        if c.object not in deformers:
+            raise InputError(f"bone range '{text}': armature '{c.object}' does not deform '{obj.name}' "
+                             f"(no Armature modifier on it names that armature)")
+        pb = arm.pose.bones.get(c.name)
+        if pb is None:
+            raise InputError(f"bone range '{text}': bone '{c.name}' not found in armature '{arm.name}'")
+        if c.channel.startswith("rotation_euler") and pb.rotation_mode == "AXIS_ANGLE":
+            raise InputError(f"bone range '{text}': bone '{c.name}' uses axis-angle rotation; set it to "
+                             f"quaternion or Euler")
+        attr, _, rest = c.channel.partition("[")
+        path = f'pose.bones["{bpy.utils.escape_identifier(c.name)}"].{attr}'
+        if any(d.data_path == path and d.array_index == int(rest.rstrip("]"))
+               for d in (arm.animation_data.drivers if arm.animation_data else ())):
+            raise InputError(f"bone range '{text}': a driver sets that channel, which would override every key")
+        if any(d.key == c.key for d in out):
+            raise InputError(f"bone range '{text}': that channel is declared twice")
+        out.append(c)
+    return out
+
+
+def stored_bone_ranges(obj) -> list[str]:
+    """The declared bone ranges kept on ``obj`` (custom property ``mimic_bone_ranges``)."""
+    raw = obj.get(BONE_RANGES) if obj is not None else None
+    if raw is None:
+        return []
+    try:
+        data = json.loads(raw if isinstance(raw, str) else str(raw))
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"'{obj.name}': the custom property {BONE_RANGES} is not JSON ({exc})") from None
+    if not isinstance(data, list) or not all(isinstance(t, str) for t in data):
+        raise InputError(f"'{obj.name}': the custom property {BONE_RANGES} must be a list of "
+                         f"'{BONE_RANGE_FORM}' strings")
+    return data
+
+
+def set_bone_ranges(obj, texts) -> list[Control]:
+    """Declare bone channels with ranges for ``obj``'s learned methods (checked first: nothing is
+    written on bad input); an empty list removes the declaration. Returns the controls."""
+    if obj is None or obj.type != "MESH":
+        raise InputError("bone ranges are declared on the mesh the bones deform")
+    texts = [str(t) for t in texts]
+    controls = check_bone_ranges(obj, texts)
+    if controls:
+        obj[BONE_RANGES] = json.dumps([format_bone_range(c) for c in controls])
+    elif BONE_RANGES in obj:
+        del obj[BONE_RANGES]
+    return controls
+
+
 def describe(obj: bpy.types.Object, head_bone: str | None = None, head_object: str | None = None) -> Character:
     """The ``Character`` for one target object: its shape keys, custom properties and, for an
     armature, its pose bones' custom properties, the head / eye bones (named or auto-found) and
@@ -210,6 +280,10 @@ def describe(obj: bpy.types.Object, head_bone: str | None = None, head_object: s
             warnings.warn(f"'{obj.name}': {len(skipped)} shape key(s) have drivers, which override keys, and are "
                           f"not baked: {', '.join(skipped[:8])}{' ...' if len(skipped) > 8 else ''}")
     controls.extend(_custom_props(obj, obj.name))
+    if obj.type == "MESH":              # bone channels declared with a range (set_bone_ranges)
+        declared = check_bone_ranges(obj, stored_bone_ranges(obj))
+        controls.extend(declared)
+        char.declared_bones = tuple(c.key for c in declared)
     if obj.type == "ARMATURE":
         char.bones = tuple(b.name for b in obj.pose.bones)
         for pb in obj.pose.bones:

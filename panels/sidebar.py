@@ -154,7 +154,7 @@ def _landmark_source(record) -> str:
 
 def _draw_character(layout, obj, method: str, full: bool) -> None:
     """One character's box in the Character panel: landmarks, library (thumbnails), training."""
-    from ..operators import character_ops, landmarks
+    from ..operators import api, character_ops, landmarks
     box = layout.box()
     box.label(text=f"{obj.name} ({method_class(method).label})",
               icon="OUTLINER_OB_MESH" if obj.type == "MESH" else "ERROR")
@@ -194,6 +194,18 @@ def _draw_character(layout, obj, method: str, full: bool) -> None:
     row.operator("mimic.landmarks_load", text="Load File", icon="FILEBROWSER").object_name = obj.name
     row.operator("mimic.landmarks_save", text="Save File", icon="FILE_TICK").object_name = obj.name
     row.operator("mimic.landmarks_clear", text="", icon="X").object_name = obj.name
+    try:
+        declared = api.bone_ranges(obj)
+    except Exception as exc:
+        box.label(text=str(exc), icon="ERROR")
+        declared = []
+    col = box.column(align=True)
+    for text in declared:
+        col.label(text=text.split(":", 1)[1].replace("pose.bones", ""), icon="BONE_DATA")
+    row = box.row(align=True)
+    row.operator("mimic.bone_range_add", icon="ADD").object_name = obj.name
+    if declared:
+        row.operator("mimic.bone_ranges_clear", text="", icon="X").object_name = obj.name
     box.operator("mimic.library_build", icon="RENDER_STILL").object_name = obj.name
     if library is not None:
         col = box.column(align=True)

@@ -146,3 +146,12 @@ def test_help_and_usage(koala):
     assert proc.returncode == 0 and "--retrain" in proc.stdout and "--use-coefficients" in proc.stdout
     assert_input_error(run_cli("character", "prepare", "--target", "koala"), "--blend")
     assert_input_error(run_cli("character", "landmarks", "--blend", str(koala), "--target", "koala"), "--out")
+
+
+def test_bone_range_refusals(odd_blend, tmp_path):
+    """--bone-range: a malformed text, and an armature that deforms no target, exit 2 before any work."""
+    base = ["character", "prepare", "--blend", str(odd_blend), "--target", "Box", "--cache", str(tmp_path)]
+    assert_input_error(run_cli(*base, "--bone-range", "Rig:jaw=0:1"), "is not of the form")
+    assert_input_error(run_cli(*base, "--bone-range", 'Rig:pose.bones["jaw"].location[2]=-0.1:0.1'),
+                       "armature 'Rig' deforms none of the targets (Box)")
+    assert not list(tmp_path.iterdir())

@@ -822,6 +822,10 @@ def add_cases(b, root: Path, good: Path, good_csv: Path, blends: Path) -> None:
        message="mimic_landmarks")
     op("no landmarks yet", "mimic.landmarks_show", {}, blend=face, py="target('Face')\n", message="no landmarks")
     op("nothing stored", "mimic.landmarks_clear", {}, blend=face, py="target('Face')\n", message="no stored")
+    op("no armature deforms the target", "mimic.bone_range_add", {"channel": "location[1]"}, blend=face,
+       py="target('Face')\n", message="no armature deforms")
+    op("stored bone ranges not JSON", "mimic.bone_range_add", {"channel": "location[1]"}, blend=face,
+       py="target('Face'); D.objects['Face']['mimic_bone_ranges'] = '{not json'\n", message="mimic_bone_ranges")
     op("not in Edit Mode", "mimic.landmark_set", {"landmark": "chin"}, blend=face, py="target('Face')\n",
        poll=True, message="Edit Mode")
     op("no vertex selected", "mimic.landmark_set", {"landmark": "chin"}, blend=face,

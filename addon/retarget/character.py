@@ -7,6 +7,7 @@ retargeters work on it, and the Blender layer writes the results back by ``Contr
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass, field
 
 SHAPE_KEY = "shape_key"   # a mesh shape key's value: name = key block name
@@ -69,6 +70,9 @@ class Character:
     # bone's length, else the face bones' extent), the unit of face-rig ranges and distances
     bone_motions: dict = field(default_factory=dict)
     face_scale: float = 0.0
+    # keys of the pose-bone channels the user declared with a range for a learned method (a rig may
+    # have no limits set): ``parse_bone_range``; the pose library samples them besides the shape keys
+    declared_bones: tuple[str, ...] = ()
 
     def find(self, key: str) -> Control | None:
         for c in self.controls:
@@ -124,3 +128,53 @@ def resolve(character: Character, kind: str, name: str, channel: str = "", bone:
     if not found and kind == BONE and channel and bone_exists(character, name):
         found = [Control(BONE, armature_object(character), name, channel, minimum=-math.pi, maximum=math.pi)]
     return found
+
+
+# ----------------------------------------------------------------------------------------------
+# declared bone ranges (a learned method samples a bone rig only within ranges the user gives)
+
+BONE_CHANNELS = ("location", "rotation_euler", "scale")
+_BONE_RANGE = re.compile(r'^\s*(?P<object>.+?)\s*:\s*pose\.bones\["(?P<bone>(?:[^"\\]|\\.)+)"\]'
+                         r'\.(?P<attr>\w+)\[(?P<index>\d)\]\s*=\s*(?P<lo>[-+0-9.eE]+)\s*:\s*(?P<hi>[-+0-9.eE]+)\s*$')
+BONE_RANGE_FORM = 'ARMATURE:pose.bones["BONE"].CHANNEL[i]=MIN:MAX'
+
+
+def rest_value(control: Control) -> float:
+    """A control's value at rest: 1 for a bone's scale channel, else 0."""
+    return 1.0 if control.kind == BONE and control.channel.startswith("scale[") else 0.0
+
+
+def parse_bone_range(text: str) -> Control:
+    """A declared bone channel ``ARMATURE:pose.bones["BONE"].CHANNEL[i]=MIN:MAX`` (the control's key,
+    as Blender's Copy Data Path gives the part after the colon, then its range; rotations in radians,
+    locations in the bone's own axes and units) -> a BONE ``Control``. The channel is ``location``,
+    ``rotation_euler`` or ``scale`` with index 0-2; MIN < MAX and the rest value (0; scale 1) within
+    them, so the neutral pose is in range. Raises InputError saying what is wrong."""
+    from ..errors import InputError
+    m = _BONE_RANGE.match(str(text))
+    if m is None:
+        raise InputError(f"bone range '{text}' is not of the form {BONE_RANGE_FORM} "
+                         f"(e.g. Rig:pose.bones[\"jaw\"].rotation_euler[0]=-0.4:0.1)")
+    attr, index = m.group("attr"), int(m.group("index"))
+    if attr not in BONE_CHANNELS or index > 2:
+        raise InputError(f"bone range '{text}': channel {attr}[{index}] is not one of "
+                         f"{', '.join(c + '[0-2]' for c in BONE_CHANNELS)}")
+    try:
+        lo, hi = float(m.group("lo")), float(m.group("hi"))
+    except ValueError:
+        raise InputError(f"bone range '{text}': MIN:MAX must be two numbers") from None
+    if not (math.isfinite(lo) and math.isfinite(hi)) or not lo < hi:
+        raise InputError(f"bone range '{text}': MIN must be below MAX (got {lo:g}:{hi:g})")
+    bone = re.sub(r"\\(.)", r"\1", m.group("bone"))
+    c = Control(BONE, m.group("object"), bone, channel=f"{attr}[{index}]", minimum=lo, maximum=hi)
+    rest = rest_value(c)
+    if not lo <= rest <= hi:
+        raise InputError(f"bone range '{text}': the rest value {rest:g} must lie within {lo:g}:{hi:g} "
+                         f"(the neutral face is the rig at rest)")
+    return c
+
+
+def format_bone_range(control: Control) -> str:
+    """The ``parse_bone_range`` text of a declared bone control."""
+    name = control.name.replace("\\", "\\\\").replace('"', '\\"')
+    return f'{control.object}:pose.bones["{name}"].{control.channel}={control.minimum:g}:{control.maximum:g}'

@@ -213,3 +213,36 @@ def test_bad_input_reports_and_changes_nothing(koala, tmp_path):
     assert bpy.ops.mimic.landmarks_load(filepath=str(bad)) == {"FINISHED"}   # valid for koala: replaces
     assert json.loads(koala["mimic_landmarks"])["vertices"] == {"chin": 99}
     assert koala.data.shape_keys.key_blocks[1].value == pytest.approx(0.4)
+
+
+def test_bone_ranges_from_the_sidebar(koala):
+    """Add Bone Range: the armature deforming the target offers its bones; rotations are entered in
+    degrees and stored in radians; the panel lists them; Clear removes them; bad input changes nothing."""
+    from mimic.operators import api
+    rig = bpy.data.objects.new("Rig", bpy.data.armatures.new("Rig"))
+    bpy.context.scene.collection.objects.link(rig)
+    bpy.context.view_layer.objects.active = rig
+    bpy.ops.object.mode_set(mode="EDIT")
+    b = rig.data.edit_bones.new("jaw")
+    b.head, b.tail = (0, 0, 0), (0, 0, 0.1)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    bpy.context.view_layer.objects.active = koala
+    # no armature deforms the koala yet: refused, nothing stored
+    with pytest.raises(RuntimeError, match="no armature deforms"):
+        bpy.ops.mimic.bone_range_add(channel="rotation_euler[0]", minimum=-20, maximum=5)
+    assert "mimic_bone_ranges" not in koala
+    koala.modifiers.new("Armature", "ARMATURE").object = rig
+    assert bpy.ops.mimic.bone_range_add(bone="Rig\tjaw", channel="rotation_euler[0]", minimum=-20,
+                                        maximum=5) == {"FINISHED"}
+    (text,) = api.bone_ranges(koala)
+    assert text.startswith('Rig:pose.bones["jaw"].rotation_euler[0]=-0.349')
+    # the same channel again replaces its range; a range without the rest pose is refused
+    assert bpy.ops.mimic.bone_range_add(bone="Rig\tjaw", channel="rotation_euler[0]", minimum=-30,
+                                        maximum=10) == {"FINISHED"}
+    assert len(api.bone_ranges(koala)) == 1 and "=-0.523599:0.174533" in api.bone_ranges(koala)[0]
+    with pytest.raises(RuntimeError, match="rest value 0 must lie within"):
+        bpy.ops.mimic.bone_range_add(bone="Rig\tjaw", channel="location[2]", minimum=0.1, maximum=0.2)
+    assert len(api.bone_ranges(koala)) == 1
+    calls = draw_all(bpy.context)
+    assert any(c[0] == "label" and c[1].startswith('["jaw"].rotation_euler[0]=') for c in calls), calls
+    assert bpy.ops.mimic.bone_ranges_clear() == {"FINISHED"} and api.bone_ranges(koala) == []

@@ -26,6 +26,7 @@ from typing import Sequence
 import numpy as np
 
 from ...errors import InputError, OutputError, read_json
+from ...retarget.character import rest_value
 from .features import LANDMARKS, MEDIAPIPE_INDEX  # noqa: F401
 
 # The 20 named points and the MediaPipe landmark each one is found from: one definition (features.py),
@@ -48,8 +49,9 @@ def _range(control) -> tuple[float, float]:
 
 
 def neutral_values(controls: Sequence, rest: Sequence[float] | None = None) -> np.ndarray:
-    """(C,) neutral control values: ``rest`` (default 0) clipped into each control's range."""
-    base = np.zeros(len(controls)) if rest is None else np.asarray(rest, np.float64)
+    """(C,) neutral control values: ``rest`` (default each control's rest value: 0, a bone's scale 1)
+    clipped into each control's range."""
+    base = np.array([rest_value(c) for c in controls], np.float64) if rest is None else np.asarray(rest, np.float64)
     lo = np.array([_range(c)[0] for c in controls])
     hi = np.array([_range(c)[1] for c in controls])
     return np.clip(base, lo, hi).astype(np.float32)
@@ -61,7 +63,7 @@ def sample_poses(controls: Sequence, n_random: int = 64, seed: int = 0,
                  strengths: Sequence[float] = SINGLE_STRENGTHS) -> np.ndarray:
     """Control values (P, C) float32 within each control's [minimum, maximum], in this order:
 
-    1. the neutral pose (``rest`` or 0, clipped into range);
+    1. the neutral pose (``rest`` or each control's rest value, ``neutral_values``);
     2. each control alone at ``strengths`` of its range toward the maximum, and toward the
        minimum too when the range extends below the neutral value (e.g. [-1, 1]);
     3. each symmetric pair (indices into ``controls``; e.g. ``smile_L``/``smile_R``) both at the
@@ -74,7 +76,7 @@ def sample_poses(controls: Sequence, n_random: int = 64, seed: int = 0,
     n = len(controls)
     lo = np.array([_range(c)[0] for c in controls], np.float64)
     hi = np.array([_range(c)[1] for c in controls], np.float64)
-    neutral = np.clip(np.zeros(n) if rest is None else np.asarray(rest, np.float64), lo, hi)
+    neutral = neutral_values(controls, rest).astype(np.float64)
     rows = [neutral.copy()]
 
     def toward(i: int, s: float, up: bool) -> float:
