@@ -536,6 +536,7 @@ class MIMIC_OT_bone_range_add(_ForObject, Operator):
         from ..addon.retarget.character import Control, BONE, format_bone_range
         try:
             obj = _mesh_of(_item_for(context.scene, self.object_name))
+            declared = api.bone_ranges(obj)            # a broken stored declaration: said first
             arm, _, bone = self.bone.partition("\t")
             if not bone:
                 raise InputError(f"no armature deforms '{obj.name}': add an Armature modifier first")
@@ -543,7 +544,7 @@ class MIMIC_OT_bone_range_add(_ForObject, Operator):
             if self.channel.startswith("rotation"):
                 lo, hi = math.radians(lo), math.radians(hi)
             text = format_bone_range(Control(BONE, arm, bone, channel=self.channel, minimum=lo, maximum=hi))
-            keep = [t for t in api.bone_ranges(obj) if not t.startswith(text.rsplit("=", 1)[0] + "=")]
+            keep = [t for t in declared if not t.startswith(text.rsplit("=", 1)[0] + "=")]
             stored = api.set_bone_ranges(obj, keep + [text])
         except Exception as exc:
             return report_error(self, exc)

@@ -7,7 +7,7 @@ the hamilton clip; main track, the default ``mediapipe`` estimator):
 - **exprgen, name-blind**: every shape key renamed to a meaningless name in shuffled order
   (``k07``, ``k31``, ...), then driven by ExprGen (pose library + training from scratch in a fresh
   cache folder, timed);
-- **cmlp**: the name-blind ICT head as primary, the animal as secondary.
+- **cmlp**: the name-blind ICT head as primary, each Jeeliz animal (lapin, koala, tiger, kangaroo) as secondary.
 
 Each run's per-frame control values (at the clip's frame times, after the shared filter) are put
 on the character's mesh (evaluated through the depsgraph) and the landmark vertices give the same
@@ -54,7 +54,7 @@ CHARACTERS = (("ict_head", "ict_head.blend"), ("valid_asian_f1_head", "valid_asi
               ("lapin", "lapin.blend"), ("koala", "koala.blend"), ("tiger", "tiger.blend"),
               ("kangaroo", "kangaroo.blend"), ("robot_expressive", "robot_expressive.blend"))
 HAND_LANDMARKS = {"robot_expressive": "training.robot_landmarks"}   # its screen face has no face for the landmark model
-SECONDARY = "lapin"
+SECONDARIES = ("lapin", "koala", "tiger", "kangaroo")    # every Jeeliz animal, each its own C-MLP
 FER_CHARACTERS = ("ict_head", "valid_asian_f1_head")
 OPTS_OVERRIDE: dict = {}      # exprgen options for experiments (python -c ...; the command uses the defaults)
 CLIPS = ("obama.mp4", "short_hamilton_clip.mp4")
@@ -296,22 +296,24 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
         log(f"{name}: prepare + train {res['prepare_train_s']:.1f} s; mean r arkit "
             f"{[round(res['arkit'][c]['mean_r'], 3) for c in clips if c in res['arkit']]} exprgen "
             f"{[round(res['exprgen'][c]['mean_r'], 3) for c in clips]}")
-    # C-MLP: the name-blind ICT head -> the animal (its own file reopened: primary data stay in the model)
-    if "ict_head" in built and SECONDARY in built:
+    # C-MLP: the name-blind ICT head -> each animal (its own file reopened: primary data stay in the model)
+    out["cmlp"] = []
+    for secondary in (n for n in SECONDARIES if n in built and "ict_head" in built):
         primary = built["ict_head"][0]
-        _, blend, ids = built[SECONDARY]
+        _, blend, ids = built[secondary]
         bpy.ops.wm.open_mainfile(filepath=str(characters / blend))
         obj = next(o for o in bpy.data.objects if o.type == "MESH" and o.data.shape_keys is not None)
         name_blind(obj)
         character = describe(obj)
         t0 = time.perf_counter()
-        sec = api.build_method(obj, character, "cmlp", cache_dir=cache / "cmlp", primary=primary)
+        sec = api.build_method(obj, character, "cmlp", cache_dir=cache / f"cmlp-{secondary}", primary=primary)
         res = {"train_s": time.perf_counter() - t0, "train": {k: v for k, v in sec.build_report["cmlp"].items()
                                                                if k != "controls"}}
         for clip in clips:
             controls, values = _clip_values(sec, tracks[clip], core.RetargetOptions(method="cmlp"))
             res[clip] = score(human[clip][0], character_signals(obj, controls, values, ids), human[clip][1])
-        out["cmlp"] = {"primary": "ict_head", "secondary": SECONDARY, **res}
+        out["cmlp"].append({"primary": "ict_head", "secondary": secondary, **res})
+        log(f"cmlp ict_head -> {secondary}: mean r {[round(res[c]['mean_r'], 3) for c in clips]}")
     return out
 
 
@@ -354,8 +356,7 @@ def report(r: dict) -> str:
                     if any(v["swapped"] for v in s["sides"].values()) else "ok"
                 lines.append(f"| {name} | {res['keys']} | {c} | {m} | " + " | ".join(_f(s['r'][x]) for x in SIGNALS)
                              + f" | **{_f(s['mean_r'])}** | {_f(s['jitter'], 4)} | {sw} |")
-    if r.get("cmlp"):
-        cm = r["cmlp"]
+    for cm in r.get("cmlp") or ():
         for c in clips:
             s = cm[c]
             lines.append(f"| {cm['secondary']} ← {cm['primary']} | – | {c} | cmlp | "
@@ -373,9 +374,17 @@ def report(r: dict) -> str:
                      f"{res['inference_ms_per_frame'] / track_ms:.5f} | "
                      f"{res['features_ms_per_frame']:.4f} | {t['library_poses']} | {_f(t['regression_rms_units'])} |")
     if r.get("cmlp"):
-        lines.append(f"\nC-MLP ({r['cmlp']['secondary']} ← {r['cmlp']['primary']}): trained in "
-                     f"{r['cmlp']['train_s']:.1f} s on {r['cmlp']['train']['pairs']} pose pairs, "
-                     f"{r['cmlp']['train']['hidden']} hidden units.")
+        lines.append("")
+    for cm in r.get("cmlp") or ():
+        res = r["characters"][cm["secondary"]]["exprgen"]
+        short = [f"{x} {c.split('.')[0].split('_')[-1]} {cm[c]['r'][x]:.2f}" for c in clips
+                 for x in cm[c]["signals_used"] if not cm[c]["r"][x] >= 0.7]
+        far = [f"{x} {c.split('.')[0].split('_')[-1]} {cm[c]['r'][x]:.2f} vs {res[c]['r'][x]:.2f}" for c in clips
+               for x in cm[c]["signals_used"] if not cm[c]["r"][x] >= res[c]["r"][x] - 0.1]
+        lines.append(f"- C-MLP {cm['secondary']} ← {cm['primary']}: trained in {cm['train_s']:.1f} s on "
+                     f"{cm['train']['pairs']} pose pairs, {cm['train']['hidden']} hidden units; r ≥ 0.7 on every "
+                     f"signal: {'met' if not short else 'NOT met (' + ', '.join(short) + ')'}; within 0.1 of exprgen "
+                     f"on that animal: {'met' if not far else 'NOT met (' + ', '.join(far) + ')'}")
     from mimic.addon.tracking.expression import EMOTIONS
     fer_rows = [(n, c, m, res["fer"][c][m]) for n, res in r["characters"].items() for c in res.get("fer", {})
                 for m in ("arkit", "exprgen")]
