@@ -709,7 +709,7 @@ def _library_key(obj, character, cache_dir, landmarks, n_random, seed, pairs, co
     elif landmarks is not None:
         given = lib.validate_landmarks(dict(landmarks), nverts)
     extra = f"n_random={n_random};seed={seed};pairs={list(pairs or [])};" \
-            f"landmarks={sorted(given.items()) if given is not None else 'auto'}"
+            f"landmarks={sorted(given.items()) if given is not None else 'auto; ' + lib.AUTO_CHECKS}"
     h = lib.character_hash(rest_positions(obj), len(obj.data.polygons), controls, extra + ";" + rig_digest(obj))
     return lib.cache_path(cache_dir, obj.name, h), h, controls, given
 
@@ -772,6 +772,11 @@ def library_steps(obj, character: Character, cache_dir: str | Path | None = None
         if note:
             notes.append(note)
             conf[lib.LANDMARK_NAMES.index("lip_lower")] = min(conf[lib.LANDMARK_NAMES.index("lip_lower")], 0.5)
+        ids, brow_notes = lib.check_brows(ids, region, pos, values)     # and the brows (not on the eyelid)
+        for note in brow_notes:
+            notes.append(note)
+            j = lib.LANDMARK_NAMES.index(note.split(":", 1)[0])
+            conf[j] = min(conf[j], 0.5)
     column = {int(v): k for k, v in enumerate(region)}
     lm = np.full((len(values), len(lib.LANDMARK_NAMES), 3), np.nan, np.float32)
     for j, v in enumerate(ids):

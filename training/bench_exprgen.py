@@ -247,6 +247,7 @@ def run(media: Path, characters: Path, cache: Path, clips=CLIPS, chars=CHARACTER
             box = render_face_box(found)
             # measured on the landmark vertices exprgen itself would use (the automatic ones, the lower
             # lip checked by what the controls do), for both methods alike
+            shutil.rmtree(cache / f"{name}-measure", ignore_errors=True)      # found again in this run
             ids = api.pose_library(obj, describe(obj), cache_dir=cache / f"{name}-measure", samples=50)[0].landmark_ids
         with_fer = name in FER_CHARACTERS
         res = {"keys": len(obj.data.shape_keys.key_blocks) - 1, "arkit": {}, "exprgen": {}, "fer": {}}

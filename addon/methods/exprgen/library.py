@@ -353,3 +353,76 @@ def moving_lower_lip(ids: np.ndarray, region_ids: np.ndarray, positions: np.ndar
     return out, (f"lip_lower: the automatic point (vertex {int(ids[L['lip_lower']])}) hardly moves with any control "
                  f"({down[current]:.4f}); took vertex {int(region_ids[best])}, which a control moves down "
                  f"{down[best]:.4f}")
+
+
+BROW_ON_LID, BROW_STILL = 0.5, 0.15
+# what the automatic landmarks are checked with: part of a pose library's cache key (other checks: a new key)
+AUTO_CHECKS = f"lower lip still 0.3; brows on lid {BROW_ON_LID}, still {BROW_STILL}"
+
+
+def check_brows(ids: np.ndarray, region_ids: np.ndarray, positions: np.ndarray, values: np.ndarray,
+                on_lid: float = BROW_ON_LID, still: float = BROW_STILL) -> tuple[np.ndarray, list[str]]:
+    """Check the automatic brow points by what the controls do. Per side, the *blink control* is the
+    single control that closes that eye the most (eyelid_upper/lower points). A brow point that this
+    control moves more than ``on_lid`` of the upper lid's motion sits on the eyelid, not the brow (the
+    landmark model put the brow of a face without brows on its upper lid); one that moves less than
+    ``still`` of what the best brow candidate moves hardly moves at all. Either is replaced by the
+    vertex that single controls move up / down the most among the front vertices above the eye
+    (within the eye's width, up to 1.5 eye widths above the upper lid) that the blink control leaves
+    still (under a quarter of the lid's motion), on the inner or outer half of the eye as the point
+    is. ``positions``: (P, R, 3) region vertices per pose (Blender axes, Z up, front -Y). Returns the
+    ids and one note per replaced point."""
+    L = {n: i for i, n in enumerate(LANDMARK_NAMES)}
+    col = {int(v): k for k, v in enumerate(region_ids)}
+    rows = sorted({r for rs in single_control_rows(values).values() for r in rs})
+    out, notes = ids.copy(), []
+    if not rows:
+        return out, notes
+    pos = np.asarray(positions, np.float64)
+    p0, singles = pos[0], pos[rows]
+    dz = np.abs(singles[:, :, 2] - p0[None, :, 2]).max(0)            # (R,) vertical motion, any control
+    for side in ("left", "right"):
+        need = [f"eyelid_upper_{side}", f"eyelid_lower_{side}", f"eye_outer_{side}", f"eye_inner_{side}"]
+        if any(int(ids[L[n]]) not in col for n in need):
+            continue
+        up, low, outer, inner = (col[int(ids[L[n]])] for n in need)
+        opening0 = np.linalg.norm(p0[up] - p0[low])
+        opening = np.linalg.norm(singles[:, up] - singles[:, low], axis=1)
+        k = int(np.argmin(opening))
+        if opening[k] > 0.7 * opening0:                 # no control closes this eye: nothing to tell by
+            continue
+        blink = np.linalg.norm(singles[k] - p0, axis=1)   # (R,) each vertex's motion under the blink
+        lid = blink[up]
+        width = abs(p0[outer, 0] - p0[inner, 0])
+        x_in, x_out = p0[inner, 0], p0[outer, 0]
+        lo_x, hi_x = min(x_in, x_out) - 0.25 * width, max(x_in, x_out) + 0.25 * width
+        top = p0[up, 2]
+        window = ((p0[:, 2] > top + 0.1 * width) & (p0[:, 2] < top + 1.5 * width)
+                  & (p0[:, 0] > lo_x) & (p0[:, 0] < hi_x) & (blink < 0.25 * lid))
+        if window.sum() < 2:
+            continue
+        window &= p0[:, 1] <= np.percentile(p0[window, 1], 50)        # the front of that band
+        if not window.any() or dz[window].max() <= 0:
+            continue
+        best_any = dz[window].max()
+        for end, x_end in (("inner", x_in), ("outer", x_out)):
+            name = f"brow_{end}_{side}"
+            cur = int(ids[L[name]])
+            if cur not in col:
+                continue
+            c = col[cur]
+            why = ("sits on the eyelid (the eye's closing control moves it "
+                   f"{blink[c] / max(lid, 1e-12):.0%} as much as the lid)") if blink[c] > on_lid * lid else \
+                  (f"hardly moves with any control ({dz[c]:.4f})") if dz[c] < still * best_any else None
+            if why is None:
+                continue
+            half = window & (np.abs(p0[:, 0] - x_end) <= np.abs(p0[:, 0] - (x_out if end == "inner" else x_in)))
+            # a still point is replaced by one that moves more; one on the lid by a brow that moves at all
+            floor = dz[c] if blink[c] <= on_lid * lid else still * best_any
+            if not half.any() or dz[half].max() <= floor:
+                continue
+            best = int(np.flatnonzero(half)[np.argmax(dz[half])])
+            out[L[name]] = int(region_ids[best])
+            notes.append(f"{name}: the automatic point (vertex {cur}) {why}; took vertex {int(region_ids[best])}, "
+                         f"which a control moves {dz[best]:.4f} up or down and the eye's closing control leaves still")
+    return out, notes

@@ -321,3 +321,41 @@ def test_a_lower_lip_that_no_control_moves_is_replaced_by_the_one_that_moves():
     pos2[1, 3, 2] = p0[3, 2] - 0.015
     kept, note2 = lib.moving_lower_lip(ids, region, pos2, values)
     assert kept[names.index("lip_lower")] == 103 and note2 is None
+
+
+def test_brow_points_on_the_eyelid_or_still_are_replaced_by_the_brow():
+    """The lapin's case: the automatic outer brow sits on the upper lid (the eye's closing control moves
+    it with the lid) and the inner brow moves with nothing; the vertices above the eye that a brow
+    control moves and the closing control leaves still take their places. Points that are fine stay."""
+    from mimic.addon.methods.exprgen import library as lib
+    names = lib.LANDMARK_NAMES
+    # left eye (x > 0): 0 outer corner, 1 inner corner, 2 upper lid, 3 lower lid; 4 auto outer brow (on
+    # the lid), 5 auto inner brow (still skin), 6 real brow (outer half), 7 real brow (inner half),
+    # 8 a vertex above the eye that the closing control moves too (lid fold), 9 behind the face
+    p0 = np.array([[0.05, -0.1, 0.0], [0.01, -0.1, 0.0], [0.03, -0.1, 0.006], [0.03, -0.1, -0.006],
+                   [0.045, -0.1, 0.008], [0.015, -0.1, 0.02], [0.042, -0.1, 0.03], [0.02, -0.1, 0.03],
+                   [0.03, -0.1, 0.012], [0.03, 0.05, 0.02]], float)
+    values = np.array([[0, 0], [1, 0], [0, 1]], np.float32)            # neutral, close the eye, raise the brow
+    close = np.zeros_like(p0)
+    close[[2, 4, 8], 2] = [-0.01, -0.01, -0.008]
+    raise_ = np.zeros_like(p0)
+    raise_[[6, 7, 9], 2] = [0.006, 0.005, 0.02]
+    pos = np.stack([p0, p0 + close, p0 + raise_])
+    ids = np.full(len(names), -1, np.int32)
+    for n, v in (("eye_outer_left", 0), ("eye_inner_left", 1), ("eyelid_upper_left", 2), ("eyelid_lower_left", 3),
+                 ("brow_outer_left", 4), ("brow_inner_left", 5)):
+        ids[names.index(n)] = v + 100
+    region = np.arange(len(p0), dtype=np.int32) + 100
+    out, notes = lib.check_brows(ids, region, pos, values)
+    assert out[names.index("brow_outer_left")] == 106 and out[names.index("brow_inner_left")] == 107
+    assert any("brow_outer_left" in n and "sits on the eyelid" in n for n in notes)
+    assert any("brow_inner_left" in n and "hardly moves" in n for n in notes)
+    # brow points that move with the brow control and not with the lid are kept
+    ids2 = ids.copy()
+    ids2[names.index("brow_outer_left")], ids2[names.index("brow_inner_left")] = 106, 107
+    kept, notes2 = lib.check_brows(ids2, region, pos, values)
+    assert (kept == ids2).all() and notes2 == []
+    # no control closes the eye: nothing to tell the lid from the brow by, nothing changed
+    pos3 = np.stack([p0, p0, p0 + raise_])
+    same, notes3 = lib.check_brows(ids, region, pos3, values)
+    assert (same == ids).all() and notes3 == []
