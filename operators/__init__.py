@@ -8,7 +8,7 @@ from .registration import register_modules
 
 # registration order: property groups first (the settings need the row and target groups)
 MODULES = ("properties", "track_ops", "io_ops", "target_ops", "mapping_ops", "calibrate_ops",
-           "bake_ops", "preview_ops", "character_ops")
+           "bake_ops", "preview_ops", "character_ops", "cyclegan_ops")
 CLASSES: tuple = ()
 _unregister_classes = None
 
@@ -21,8 +21,9 @@ def register():
 
 
 def unregister():
-    from . import character_ops, properties, state, track_ops
+    from . import character_ops, cyclegan_ops, properties, state, track_ops
     track_ops.cancel_running()
+    cyclegan_ops.stop_all()
     character_ops.release()
     state.forget_all()          # the module stays loaded: free the cached tracks (~100 MB for 10 minutes)
     properties.detach()

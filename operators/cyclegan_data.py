@@ -109,11 +109,17 @@ def write_training_data(path, character: dict, human: dict, blend: str = "") -> 
             np.savez(fh, **character, **human, blend=np.str_(blend))
 
 
-def run_trainer(data, out, minutes: float, restart: bool = False, steps: int = 0, extra=()) -> int:
-    """Run the trainer as a subprocess (its progress lines go to this process's stderr); its exit code."""
-    import subprocess
+def trainer_command(data, out, minutes: float, restart: bool = False, steps: int = 0, extra=()) -> tuple[list, str]:
+    """(argv, working folder) of the trainer subprocess (SIGTERM stops it early; it still exports the best)."""
     root = trainer_module()
     cmd = [trainer_python(), "-m", "training.cyclegan.train", "--data", str(data), "--out", str(out),
            "--minutes", f"{float(minutes):g}", *(["--restart"] if restart else []),
            *(["--steps", str(int(steps))] if steps else []), *extra]
-    return subprocess.run(cmd, cwd=str(root)).returncode
+    return cmd, str(root)
+
+
+def run_trainer(data, out, minutes: float, restart: bool = False, steps: int = 0, extra=()) -> int:
+    """Run the trainer as a subprocess (its progress lines go to this process's stderr); its exit code."""
+    import subprocess
+    cmd, cwd = trainer_command(data, out, minutes, restart, steps, extra)
+    return subprocess.run(cmd, cwd=cwd).returncode

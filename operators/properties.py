@@ -202,6 +202,10 @@ class MIMIC_PG_settings(PropertyGroup):
     timecode_start: StringProperty(name="Scene Start", default="00:00:00:00",
                                    description="Timecode of the scene's start frame (HH:MM:SS:FF at the scene's "
                                                "frame rate, or drop-frame HH:MM:SS;FF)")
+    # the Character panel's CycleGAN training (mimic.cyclegan_train)
+    cyclegan_minutes: FloatProperty(name="Minutes", default=30.0, min=0.1, max=24 * 60.0,
+                                    description="CycleGAN training budget: it stops after this and exports the "
+                                                "best checkpoint (Esc stops earlier, keeping the best so far)")
     # targets
     targets: CollectionProperty(type=MIMIC_PG_target)
     active_target: IntProperty(name="Active Target", default=0)

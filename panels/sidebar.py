@@ -6,6 +6,7 @@ without tracks or targets, Export without tracks, ...) and explains why in the t
 """
 from pathlib import Path
 
+import bpy
 from bpy.types import Panel
 
 from ..operators import state
@@ -227,6 +228,23 @@ def _draw_character(layout, obj, method: str, full: bool) -> None:
                   (f", validation loss {loss:.3f}" if isinstance(loss, float) else ""), icon="CHECKMARK")
 
 
+def _draw_cyclegan(layout, settings, item) -> None:
+    """A cyclegan target's box: its model folder and the training button (Esc stops it early)."""
+    obj = item.object
+    box = layout.box()
+    box.label(text=f"{obj.name} (CycleGAN)", icon="OUTLINER_OB_MESH" if obj.type == "MESH" else "ERROR")
+    folder = bpy.path.abspath(item.options.cyclegan.model) if item.options.cyclegan.model else ""
+    ready = bool(folder) and (Path(folder) / "generator.onnx").is_file()
+    box.label(text=f"Model: {Path(folder).name}" if ready else
+              ("Model: no generator.onnx in that folder" if folder else "No model yet: train one"),
+              icon="CHECKMARK" if ready else "INFO")
+    row = box.row(align=True)
+    row.prop(settings, "cyclegan_minutes")
+    op = row.operator("mimic.cyclegan_train", icon="SHADERFX")
+    op.object_name, op.minutes = obj.name, settings.cyclegan_minutes
+    box.label(text="Needs the development checkout and a Python with torch", icon="INFO")
+
+
 class MIMIC_PT_character(_MimicPanel, Panel):
     """The learned methods' per-character set-up: landmarks, pose library, training (ExprGen / C-MLP)."""
     bl_idname = "MIMIC_PT_character"
@@ -237,12 +255,15 @@ class MIMIC_PT_character(_MimicPanel, Panel):
         if not super().poll(context):
             return False
         item = active_target(context.scene)
-        return item is not None and item.object is not None and item.method in LEARNED
+        return item is not None and item.object is not None and (item.method in LEARNED or item.method == "cyclegan")
 
     def draw(self, context):
         s = context.scene.mimic
         layout = self.layout
         item = active_target(context.scene)
+        if item is not None and item.object is not None and item.method == "cyclegan":
+            _draw_cyclegan(layout, s, item)
+            return
         if item is None or item.object is None or item.method not in LEARNED:
             layout.label(text="Choose ExprGen or C-MLP for a target", icon="INFO")
             return

@@ -824,6 +824,8 @@ def add_cases(b, root: Path, good: Path, good_csv: Path, blends: Path) -> None:
     op("nothing stored", "mimic.landmarks_clear", {}, blend=face, py="target('Face')\n", message="no stored")
     op("no armature deforms the target", "mimic.bone_range_add", {"channel": "location[1]"}, blend=face,
        py="target('Face')\n", message="no armature deforms")
+    op("nothing tracked", "mimic.cyclegan_train", {"minutes": 0.1}, blend=face, py="target('Face')\n",
+       message="nothing tracked")
     op("stored bone ranges not JSON", "mimic.bone_range_add", {"channel": "location[1]"}, blend=face,
        py="target('Face'); D.objects['Face']['mimic_bone_ranges'] = '{not json'\n", message="mimic_bone_ranges")
     op("not in Edit Mode", "mimic.landmark_set", {"landmark": "chin"}, blend=face, py="target('Face')\n",
