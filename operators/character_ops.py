@@ -30,7 +30,7 @@ from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..addon.errors import InputError, MimicError
 from ..addon.methods.exprgen import library as lib
-from ..addon.progress import Cancelled, Progress
+from ..addon.progress import Progress
 from . import api, landmarks
 from .common import chosen_file, refuse, report_error, report_status
 from .progress_ui import ModalJob
@@ -416,19 +416,8 @@ class MIMIC_OT_library_build(ModalJob, _ForObject, Operator):
             self.report({'INFO'}, "Pose library cancelled; nothing was changed or written")
             return {'CANCELLED'}
         if event.type == 'TIMER':
-            try:
-                done = self.job.step()
-            except Exception as exc:
-                self._end(context)
-                if isinstance(exc, Cancelled):
-                    self.report({'INFO'}, "Pose library cancelled; nothing was changed or written")
-                    return {'CANCELLED'}
-                return report_error(self, exc, "Building the pose library failed")
-            self.display.update(context, self.job.progress)
-            if done:
-                self._end(context)
-                return self.job.finish(self, context)
-            return {'RUNNING_MODAL'}
+            return self.timer_step(context, "Building the pose library failed",
+                                   "Pose library cancelled; nothing was changed or written")
         return {'PASS_THROUGH'} if event.type in NAVIGATION else {'RUNNING_MODAL'}
 
     def cancel(self, context):

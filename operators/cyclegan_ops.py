@@ -213,17 +213,7 @@ class MIMIC_OT_cyclegan_train(ModalJob, _ForObject, Operator):
             self.report({'INFO'}, "Stopping the trainer: it exports the best checkpoint so far")
             return {'RUNNING_MODAL'}
         if event.type == 'TIMER':
-            try:
-                done = self.job.step()
-            except Exception as exc:
-                self.job.cancel()
-                self._end(context)
-                return report_error(self, exc, "CycleGAN training failed")
-            self.display.update(context, self.job.progress)
-            if done:
-                self._end(context)
-                return self.job.finish(self, context)
-            return {'RUNNING_MODAL'}
+            return self.timer_step(context, "CycleGAN training failed")
         return {'PASS_THROUGH'} if event.type in NAVIGATION else {'RUNNING_MODAL'}
 
     def cancel(self, context):

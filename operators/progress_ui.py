@@ -85,3 +85,24 @@ class ModalJob:
         self.display.end(context)
         if self.job in self._running:
             self._running.remove(self.job)
+
+    def timer_step(self, context, failed: str, cancelled: str = ""):
+        """A job's modal TIMER event: one ``job.step()`` and its ``job.progress`` shown; when it is done,
+        ``job.finish(op, context)``. An error stops the job (``job.cancel()``) and is reported under
+        ``failed``; a ``Cancelled`` one (the job's own cancel) as ``cancelled``."""
+        from ..addon.progress import Cancelled
+        from .common import report_error
+        try:
+            done = self.job.step()
+        except Exception as exc:
+            self.job.cancel()
+            self._end(context)
+            if isinstance(exc, Cancelled) and cancelled:
+                self.report({'INFO'}, cancelled)
+                return {'CANCELLED'}
+            return report_error(self, exc, failed)
+        self.display.update(context, self.job.progress)
+        if done:
+            self._end(context)
+            return self.job.finish(self, context)
+        return {'RUNNING_MODAL'}

@@ -397,7 +397,7 @@ class FakeOperator:
     def __init__(self, cls, **attrs):
         from types import MethodType
         self.reports = []
-        for name in ("_done", "_end", "_cancelled"):
+        for name in ("_done", "_end", "_cancelled", "timer_step"):
             if hasattr(cls, name):
                 setattr(self, name, MethodType(getattr(cls, name), self))
         self.__dict__.update(attrs)
