@@ -137,11 +137,12 @@ def fer_frames(tracks) -> np.ndarray:
     return track.frames[np.unique(pick)]
 
 
-def fer_human(path: Path, tracks, frames: np.ndarray, classifier) -> np.ndarray:
-    """FER's class on the human frames (the tracker's face box, cropped as fer does)."""
+def fer_human(path: Path, tracks, frames: np.ndarray, classifier, track=None) -> np.ndarray:
+    """FER's class on the human frames (the tracker's face box of ``track``, default the main track,
+    cropped as fer does)."""
     from mimic.addon.io.video import open_source
     from mimic.addon.tracking.expression import crop_face_like_fer
-    track = tracks.main_track()
+    track = track if track is not None else tracks.main_track()
     row = {int(f): i for i, f in enumerate(track.frames)}
     wanted, crops = set(int(f) for f in frames), {}
     for fr in open_source(path):

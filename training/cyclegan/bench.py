@@ -12,7 +12,10 @@ projection (the keys output). Measured:
 - **projection**: the shape-key output's distance to the mesh output per frame, as a fraction of the
   mesh output's displacement norm (gate ≤ 10 %, median);
 - **validity**: per frame the median relative edge-length change of the output mesh against the
-  shape-key projection (the nearest mesh the rig itself can make; gate ≤ 5 %) and flipped triangles;
+  nearest pose-library mesh (of the poses domain B was made of, from the model folder's data.npz;
+  gate ≤ 5 %) and the triangles flipped against it;
+- **FER** (with the side by side): FER's class on the actor's frames against renders of the character
+  at each method's values, and whether FER reads the character at all;
 - **speed**: generator inference per frame on one onnxruntime thread at the model's size (and at
   128 px where the network is fully convolutional; gate ≤ 5 ms at 128 px);
 - **side by side** (with bpy, unless ``--no-compare``): the same signals on the mesh the ``arkit`` and
@@ -91,6 +94,24 @@ def timing(model: CycleganModel, size: int, runs: int = 60) -> float:
     return 1000 * float(np.median(t))
 
 
+def library_values(model: CycleganModel) -> np.ndarray | None:
+    """(K, C) the pose-library poses domain B was made of (the model folder's data.npz), or None."""
+    path = Path(model.folder) / "data.npz"
+    if not path.is_file():
+        return None
+    with np.load(path, allow_pickle=False) as z:
+        return np.asarray(z["pose_values"], np.float64) if "pose_values" in z.files else None
+
+
+def nearest_library_mesh(model: CycleganModel, values: np.ndarray, library: np.ndarray) -> np.ndarray:
+    """(N, V, 3) per frame the pose-library mesh nearest (over every vertex) to the rig mesh of ``values``:
+    both are blends of the basis, so the distance is the quadratic form of the basis' Gram matrix."""
+    g = model._gram
+    q = np.einsum("kc,cd,kd->k", library, g, library)
+    d = np.einsum("nc,cd,nd->n", values, g, values)[:, None] - 2 * values @ g @ library.T + q[None]
+    return model.reconstruct(library[np.argmin(d, 1)])
+
+
 def run_clip(model: CycleganModel, video: Path) -> dict:
     from mimic.addon import track_video
     tracks = track_video(video)
@@ -104,11 +125,14 @@ def run_clip(model: CycleganModel, video: Path) -> dict:
     proj = np.linalg.norm((keys - mesh).reshape(len(mesh), -1), axis=1) / np.maximum(disp, 1e-12)
     h = human_openings(track.landmarks[ok])
     c, ck = character_openings(model, mesh), character_openings(model, keys)
-    edge, flipped = validity(model, mesh, keys)
-    return {"video": video.name, "frames": int(len(frames)), "human": h, "mesh": c, "keys": ck,
+    lib = library_values(model)
+    ref = nearest_library_mesh(model, values, lib) if lib is not None else keys
+    edge, flipped = validity(model, mesh, ref)
+    return {"reference": "the nearest pose-library mesh" if lib is not None else
+            "the shape-key projection (no data.npz with the pose library in the model folder)","video": video.name, "frames": int(len(frames)), "human": h, "mesh": c, "keys": ck,
             "projection_median": float(np.median(proj)), "edge_median": edge, "flipped": flipped,
-            "flipped_frames": int(flipped_frames(model, mesh, keys)), "values": values, "tracks": tracks,
-            "track": track}
+            "flipped_frames": int(flipped_frames(model, mesh, ref)), "values": values, "tracks": tracks,
+            "track": track, "frames_index": np.asarray(frames), "path": str(video)}
 
 
 def flipped_frames(model: CycleganModel, mesh: np.ndarray, ref: np.ndarray) -> int:
@@ -127,6 +151,7 @@ def compare(model: CycleganModel, clips: list[dict], cache_dir: Path) -> dict:
         raise FileNotFoundError(f"the model's .blend {blend!r} is not here")
     bpy.ops.wm.open_mainfile(filepath=str(blend))
     out: dict = {}
+    values: dict = {}
     for method in ("arkit", "exprgen"):
         t0 = time.perf_counter()
         _, _, built = api.prepare(model.character, method=method, cache_dir=cache_dir)
@@ -142,7 +167,53 @@ def compare(model: CycleganModel, clips: list[dict], cache_dir: Path) -> dict:
                 if key in col:
                     v[:, k] = np.nan_to_num(sol.values[rows, col[key]])
             out[method][clip["video"]] = character_openings(model, model.reconstruct(v))
+            values.setdefault(method, {})[clip["video"]] = dict(zip(rows.tolist(), v))
         print(f"{method}: built and solved in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
+    out["_fer"] = fer_agreement(model, clips[0], values)
+    lib = library_values(model)
+    if lib is not None:               # the other methods' meshes checked as cyclegan's: folds the rig itself makes
+        out["_flips"] = {}
+        for method in ("arkit", "exprgen"):
+            v = np.array(list(values[method][clips[0]["video"]].values()), np.float64)
+            mesh = model.reconstruct(v)
+            ref = nearest_library_mesh(model, v, lib)
+            out["_flips"][method] = (validity(model, mesh, ref)[1], flipped_frames(model, mesh, ref), len(v))
+    return out
+
+
+FER_FRAMES = 24
+
+
+def fer_agreement(model: CycleganModel, clip: dict, values: dict) -> dict:
+    """FER's class on the human frames vs on front renders of the character at each method's values on the
+    same frames (``FER_FRAMES`` evenly spaced), and whether FER reads the character at all: its classes
+    over the renders of all methods (one class on >= 90 % of them: it does not)."""
+    import bpy
+    from mimic.addon import runtime
+    from mimic.addon.tracking.expression import ExpressionClassifier
+    from mimic.operators.character_analysis import auto_landmarks
+    from mimic.operators.scene_data import describe
+    from training import bench_exprgen as BE
+    obj = bpy.data.objects[model.character]
+    character = describe(obj)
+    controls = [character.find(k) for k in model.keys]
+    fer = ExpressionClassifier(runtime.model_path("fer_emotion"))
+    cyc = dict(zip(clip["frames_index"].tolist(), clip["values"]))
+    common = sorted(set(cyc) & set(values["arkit"][clip["video"]]) & set(values["exprgen"][clip["video"]]))
+    pick = [common[i] for i in np.unique(np.linspace(0, len(common) - 1, min(FER_FRAMES, len(common))).round().astype(int))]
+    human = BE.fer_human(Path(clip["path"]), clip["tracks"], np.array(pick), fer, track=clip["track"])
+    box = BE.render_face_box(auto_landmarks(obj, size=BE.LANDMARK_SIZE))
+    per = {"cyclegan": cyc, **{m: values[m][clip["video"]] for m in ("arkit", "exprgen")}}
+    out = {"frames": len(pick), "human": np.bincount(human, minlength=7).tolist(), "methods": {}}
+    seen = []
+    for method, rows in per.items():
+        v = np.array([rows[f] for f in pick], np.float32)
+        cls = BE.fer_character(obj, controls, v, box, fer)
+        seen.append(cls)
+        out["methods"][method] = {"agree": float(np.mean(cls == human)), "classes": np.bincount(cls, minlength=7).tolist()}
+    allc = np.bincount(np.concatenate(seen), minlength=7)
+    out["character_classes"] = allc.tolist()
+    out["reads_character"] = bool(allc.max() < 0.9 * allc.sum())
     return out
 
 
@@ -173,7 +244,7 @@ def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, other
         lines.append(f"| shape-key output vs mesh output, {clip['video']} (median per frame, of the displacement) | "
                      f"{100 * clip['projection_median']:.1f} % | ≤ 10 % "
                      f"{'met' if clip['projection_median'] <= 0.10 else 'not met'} |")
-        lines.append(f"| edge-length change vs the shape-key projection, {clip['video']} (median) | "
+        lines.append(f"| edge-length change vs the nearest pose-library mesh, {clip['video']} (median) | "
                      f"{100 * clip['edge_median']:.1f} %; flipped: {clip['flipped']} triangle-frames in "
                      f"{clip.get('flipped_frames', '?')} of {clip['frames']} frames | ≤ 5 %, none "
                      f"{'met' if clip['edge_median'] <= 0.05 and clip['flipped'] == 0 else 'not met'} |")
@@ -199,20 +270,47 @@ def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, other
             return "| " + " | ".join(cells) + " |"
         lines.append(row("cyclegan (mesh)", mouth["mesh"], eyes["mesh"] if eyes else None))
         lines.append(row("cyclegan (shape keys)", mouth["keys"], eyes["keys"] if eyes else None))
-        for method, per in others.items():
+        for method, per in ((m, p) for m, p in others.items() if not m.startswith("_")):
             lines.append(row(method, per[mouth["video"]], per.get(eyes["video"]) if eyes else None))
         signals = [("mouth", mouth, "mouth")] + ([("left eyelid", eyes, "eye_left"), ("right eyelid", eyes, "eye_right")]
                                                   if eyes is not None else [])
         wins, losses = [], []
         for label, clip, key in signals:
             mine = pearson(clip["mesh"][key], clip["human"][key])
-            for method, per in others.items():
+            for method, per in ((m, p) for m, p in others.items() if not m.startswith("_")):
                 theirs = pearson(per[clip["video"]][key], clip["human"][key])
                 (wins if mine > theirs else losses).append(f"{label} vs {method} ({mine:.2f} against {theirs:.2f})")
         lines += ["", "Where cyclegan wins: " + ("; ".join(wins) or "nowhere") + ". Where it loses: " +
                   ("; ".join(losses) or "nowhere") + "."]
-    lines += ["", "Not measured yet: FER agreement on renders. The edge-length and flip reference is the shape-key "
-              "projection (the nearest mesh the rig makes), not the nearest pose-library mesh.", "<!-- /cyclegan -->", ""]
+    flips = (others or {}).get("_flips")
+    if flips:
+        lines += ["", f"Flipped triangles on {mouth['video']} against the nearest pose-library mesh, the other methods' "
+                  "meshes (their values through the rig's basis) counted the same way: cyclegan "
+                  f"{mouth['flipped']} triangle-frames in {mouth['flipped_frames']} of {mouth['frames']} frames; " +
+                  "; ".join(f"{m} {a} in {b} of {n}" for m, (a, b, n) in flips.items()) +
+                  ". The rig itself folds: its own library poses turn triangles over against the neutral mesh "
+                  "(the eyelids closing with the brows down), so a flip here is a fold of a combination the "
+                  "library has no near pose of, made by the rig at those values."]
+    fer = (others or {}).get("_fer")
+    if fer:
+        from mimic.addon.tracking.expression import EMOTIONS
+        hist = lambda c: ", ".join(f"{EMOTIONS[i]} {k}" for i, k in enumerate(c) if k)   # noqa: E731
+        lines += ["", f"FER's class (7 classes) on {fer['frames']} frames of {mouth['video']}: the actor's frames "
+                  f"({hist(fer['human'])}) against front renders of `{model.character}` at each method's values on "
+                  "the same frames:", "", "| method | agreement | FER's classes on the renders |", "|---|---|---|"]
+        for method, r in fer["methods"].items():
+            lines.append(f"| {method} | {r['agree']:.2f} | {hist(r['classes'])} |")
+        lines += ["", ("FER reads this character: its classes vary over the renders." if fer["reads_character"] else
+                       f"FER does not read `{model.character}`: one class takes {max(fer['character_classes'])} of "
+                       f"{sum(fer['character_classes'])} renders whatever the pose ({hist(fer['character_classes'])}), "
+                       "so the agreement above says nothing about the expression; the issue asks for it where FER "
+                       "reads the character.")]
+    lines += ["", f"The edge-length and flip reference is {mouth['reference']} (of the poses domain B was made of, "
+              "nearest over every vertex) per frame: a triangle flipped is one whose normal points against that "
+              "mesh's. The mesh output is decoded with the codec's own round-trip error "
+              "removed at that nearest rig mesh (`CycleganModel.vertices`): with the basis generator, whose maps "
+              "are blends of the controls' own maps, mesh and shape keys are then the same mesh; the mesh cache "
+              "differs where a generator leaves the rig's span (the ResNet generator).", "<!-- /cyclegan -->", ""]
     return "\n".join(lines)
 
 

@@ -118,10 +118,35 @@ class CycleganModel:
             out.append(y.transpose(0, 2, 3, 1) * self.map_scale)
         return np.concatenate(out) if out else np.zeros((0, self.size, self.size, 3), np.float32)
 
-    def vertices(self, maps: np.ndarray) -> np.ndarray:
-        """(N, V, 3) object-space positions decoded from (N, S, S, 3) maps."""
-        return np.stack([self.codec.decode(m) for m in maps]) if len(maps) else \
+    @property
+    def codec_error(self) -> np.ndarray:
+        """(C, V, 3) the codec's own round-trip error per unit of each control: its basis displacement
+        minus that displacement encoded into a map and decoded again (the codec is linear in the
+        displacement, so any rig mesh's error is the values' blend of these; measured to 1e-9)."""
+        if getattr(self, "_codec_error", None) is None:
+            n = self.codec.neutral
+            self._codec_error = np.stack([b - (self.codec.decode(self.codec.encode(n + b)) - n)
+                                          for b in self.basis.astype(np.float64)]) if len(self.basis) else \
+                np.zeros((0, *n.shape))
+        return self._codec_error
+
+    def vertices(self, maps: np.ndarray, corrected: bool = True) -> np.ndarray:
+        """(N, V, 3) object-space positions decoded from (N, S, S, 3) maps. ``corrected``: plus the codec's
+        own round-trip error at the nearest mesh the rig makes (``project``): a map of a rig pose decodes
+        to exactly that pose (without it, the codec's sub-texel error folds the smallest triangles, the
+        koala's eyelids); what the network puts outside the rig's span is kept as decoded."""
+        raw = np.stack([self.codec.decode(m) for m in maps]) if len(maps) else \
             np.zeros((0, *self.codec.neutral.shape))
+        if not corrected or not len(raw) or not len(self.basis):
+            return raw
+        # the values whose *decoded* blend comes nearest (a rig pose's map gives back exactly its values)
+        err = self.codec_error
+        if getattr(self, "_decoded_a", None) is None:
+            self._decoded_a = (self.basis.astype(np.float64) - err).reshape(len(self.keys), -1)
+            self._decoded_gram = self._decoded_a @ self._decoded_a.T
+        d = (raw - self.codec.neutral[None]).reshape(len(raw), -1)
+        v = box_least_squares(self._decoded_gram, d @ self._decoded_a.T, self.ranges[:, 0], self.ranges[:, 1])
+        return raw + np.einsum("nc,cvj->nvj", v, err)
 
     def project(self, positions: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
         """(N, C) control values whose blend of the basis comes nearest (least squares over every

@@ -126,3 +126,25 @@ def test_meshcache_output_writes_a_pc2_next_to_the_blend_played_by_a_relative_mo
         assert np.abs(got - verts[i]).max() < 1e-5, i
     # the shape-key projection is baked under it: switching the modifier off shows the keys
     assert obj.data.shape_keys.animation_data.action is not None
+
+
+def test_decoded_vertices_carry_no_codec_error_at_rig_poses(trained):
+    """A map the rig makes decodes to exactly that pose (the codec's own round-trip error removed at the
+    nearest rig mesh); without the correction it is off by the codec's error; a part of a map outside the
+    rig's span is kept as decoded."""
+    from mimic.addon.methods.cyclegan.model import CycleganModel
+    out, _, _ = trained
+    m = CycleganModel.load(out)
+    lo, hi = m.ranges[:, 0], m.ranges[:, 1]
+    values = lo + np.random.default_rng(3).uniform(0.1, 0.9, (4, len(m.keys))) * (hi - lo)
+    poses = m.reconstruct(values)
+    maps = np.stack([m.codec.encode(p) for p in poses])
+    raw = m.vertices(maps, corrected=False)
+    fixed = m.vertices(maps)
+    assert np.abs(raw - poses).max() > 1e-5                       # the codec's own error
+    np.testing.assert_allclose(fixed, poses, atol=1e-6)
+    bump = np.zeros_like(maps[0])
+    bump[m.size // 2 - 2:m.size // 2 + 2, m.size // 2 - 2:m.size // 2 + 2] = 0.01
+    off = m.vertices(maps + bump[None])
+    moved = np.abs(off - fixed).max()
+    assert moved > 1e-4 and np.abs(off - m.reconstruct(m.project(off))).max() > 1e-5
