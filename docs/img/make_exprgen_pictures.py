@@ -91,13 +91,15 @@ def performance() -> tuple[list[str], np.ndarray]:
     return names, np.array(rows, np.float32)
 
 
-def render_actor(folder: Path) -> list[np.ndarray]:
-    """Render the ICT head through the performance to folder/frame_0000.png ...; the frames (BGR)."""
+def render_actor(folder: Path, perf: tuple[list[str], np.ndarray] | None = None, size: int = SIZE,
+                 samples: int = 16) -> list[np.ndarray]:
+    """Render the ICT head through the performance (default ``performance()``) to folder/frame_0000.png
+    ...; the frames (BGR)."""
     bpy.ops.wm.open_mainfile(filepath=str(CHARACTERS / "ict_head.blend"))
     scene = bpy.context.scene
     head = bpy.data.objects["ict_head"]
     blocks = head.data.shape_keys.key_blocks
-    names, values = performance()
+    names, values = perf if perf is not None else performance()
     # ICT's eyelash sheets render as thick dark bands that the estimator reads as half-shut eyes
     # (eyeBlink about 0.2 on the open eyes); made transparent here (in memory, not saved)
     lashes = bpy.data.materials.get("M_EyeLashes")
@@ -117,10 +119,10 @@ def render_actor(folder: Path) -> list[np.ndarray]:
         scene.collection.objects.link(sun)
         lights.append(sun)
     r = scene.render
-    r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage = "CYCLES", SIZE, SIZE, 100
+    r.engine, r.resolution_x, r.resolution_y, r.resolution_percentage = "CYCLES", size, size, 100
     r.film_transparent = False
     r.image_settings.file_format, r.image_settings.color_mode = "PNG", "RGB"
-    scene.cycles.samples, scene.cycles.device = 16, "CPU"
+    scene.cycles.samples, scene.cycles.device = samples, "CPU"
     try:
         scene.cycles.use_denoising = True
     except AttributeError:
