@@ -42,7 +42,7 @@ import numpy as np
 
 from ..io.tracks import Tracks
 from . import bench_visibility
-from .benchmark import write_section
+from .benchmark import ms_per_item, write_section
 
 CLIP = "short_hamilton_clip.mp4"
 MIN_FRAMES = 5                          # issue 11: no track under 5 frames outside a shot that short
@@ -156,13 +156,7 @@ def stage_ms(frames) -> dict:
             pairs.append((image, roi, lm(image, roi)))
 
     def median_ms(fn):
-        times = []
-        for _ in range(3):
-            t0 = time.perf_counter()
-            for p in pairs:
-                fn(p)
-            times.append((time.perf_counter() - t0) / max(len(pairs), 1) * 1000)
-        return statistics.median(times)
+        return ms_per_item(fn, pairs, pick=statistics.median)
     h, w = frames[0].shape[:2]
     return {"landmarks": median_ms(lambda p: lm(p[0], p[1])),
             "estimator": median_ms(lambda p: est.estimate(FaceObservation(p[0], p[2].landmarks, p[1]))),

@@ -32,14 +32,15 @@ ROOT = Path(__file__).resolve().parents[2]
 OWN_ESTIMATOR = "mimic estimator (instead of blendshapes)"
 
 
-def _median_ms(fn, items, repeat: int = 3) -> float:
-    best = []
+def ms_per_item(fn, items, repeat: int = 3, pick=min) -> float:
+    """ms per item of ``fn`` over ``items``, run ``repeat`` times: ``pick`` of the runs (default the best)."""
+    runs = []
     for _ in range(repeat):
         t0 = time.perf_counter()
         for it in items:
             fn(it)
-        best.append((time.perf_counter() - t0) / len(items) * 1000)
-    return min(best)
+        runs.append((time.perf_counter() - t0) / max(len(items), 1) * 1000)
+    return float(pick(runs))
 
 
 def make_clip(media: Path, frames: int, cache: Path) -> Path:
@@ -82,13 +83,13 @@ def stage_times(clip: Path, sample: int = 120) -> dict[str, float]:
     pairs = list(zip(frames, rois, results))
     out = {
         "decode (720p mp4v, 1 thread)": decode_ms,
-        "shot-cut features": _median_ms(lambda img: ShotCutDetector().push(img), frames),
-        "crop 256 + landmarks": _median_ms(lambda p: lm(p[0], p[1]), pairs),
-        "blendshapes": _median_ms(lambda p: est.estimate(FaceObservation(p[0], p[2].landmarks, p[1])), pairs),
-        OWN_ESTIMATOR: _median_ms(lambda p: own.estimate(FaceObservation(p[0], p[2].landmarks, p[1])), pairs),
-        "head pose + gaze": _median_ms(lambda p: pose.head_pose(p[2].landmarks, 1280, 720), pairs),
-        "detection, short range": _median_ms(FaceDetector(SHORT_RANGE), frames[:30]),
-        "detection, full range": _median_ms(FaceDetector(FULL_RANGE), frames[:30]),
+        "shot-cut features": ms_per_item(lambda img: ShotCutDetector().push(img), frames),
+        "crop 256 + landmarks": ms_per_item(lambda p: lm(p[0], p[1]), pairs),
+        "blendshapes": ms_per_item(lambda p: est.estimate(FaceObservation(p[0], p[2].landmarks, p[1])), pairs),
+        OWN_ESTIMATOR: ms_per_item(lambda p: own.estimate(FaceObservation(p[0], p[2].landmarks, p[1])), pairs),
+        "head pose + gaze": ms_per_item(lambda p: pose.head_pose(p[2].landmarks, 1280, 720), pairs),
+        "detection, short range": ms_per_item(FaceDetector(SHORT_RANGE), frames[:30]),
+        "detection, full range": ms_per_item(FaceDetector(FULL_RANGE), frames[:30]),
     }
     return out
 
