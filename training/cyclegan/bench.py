@@ -94,41 +94,22 @@ def timing(model: CycleganModel, size: int, runs: int = 60) -> float:
     return 1000 * float(np.median(t))
 
 
-def library_values(model: CycleganModel) -> np.ndarray | None:
-    """(K, C) the pose-library poses domain B was made of (the model folder's data.npz), or None."""
-    path = Path(model.folder) / "data.npz"
-    if not path.is_file():
-        return None
-    with np.load(path, allow_pickle=False) as z:
-        return np.asarray(z["pose_values"], np.float64) if "pose_values" in z.files else None
-
-
-def nearest_library_mesh(model: CycleganModel, values: np.ndarray, library: np.ndarray) -> np.ndarray:
-    """(N, V, 3) per frame the pose-library mesh nearest (over every vertex) to the rig mesh of ``values``:
-    both are blends of the basis, so the distance is the quadratic form of the basis' Gram matrix."""
-    g = model._gram
-    q = np.einsum("kc,cd,kd->k", library, g, library)
-    d = np.einsum("nc,cd,nd->n", values, g, values)[:, None] - 2 * values @ g @ library.T + q[None]
-    return model.reconstruct(library[np.argmin(d, 1)])
-
-
 def run_clip(model: CycleganModel, video: Path) -> dict:
     from mimic.addon import track_video
     tracks = track_video(video)
     track = tracks.face_track(None)
     frames, crops = C.track_crops(tracks, track, model.crop_size)
     ok = np.isfinite(track.landmarks).all((1, 2))
-    mesh = model.vertices(model.maps(crops))
-    values = model.project(mesh)
+    mesh, values, unfolded = model.solve_maps(model.maps(crops))
     keys = model.reconstruct(values)
     disp = np.linalg.norm((mesh - model.codec.neutral[None]).reshape(len(mesh), -1), axis=1)
     proj = np.linalg.norm((keys - mesh).reshape(len(mesh), -1), axis=1) / np.maximum(disp, 1e-12)
     h = human_openings(track.landmarks[ok])
     c, ck = character_openings(model, mesh), character_openings(model, keys)
-    lib = library_values(model)
-    ref = nearest_library_mesh(model, values, lib) if lib is not None else keys
+    lib = model.library
+    ref = model.reconstruct(model.nearest_library(values)) if lib is not None else keys
     edge, flipped = validity(model, mesh, ref)
-    return {"reference": "the nearest pose-library mesh" if lib is not None else
+    return {"unfolded": unfolded, "reference": "the nearest pose-library mesh" if lib is not None else
             "the shape-key projection (no data.npz with the pose library in the model folder)","video": video.name, "frames": int(len(frames)), "human": h, "mesh": c, "keys": ck,
             "projection_median": float(np.median(proj)), "edge_median": edge, "flipped": flipped,
             "flipped_frames": int(flipped_frames(model, mesh, ref)), "values": values, "tracks": tracks,
@@ -170,13 +151,12 @@ def compare(model: CycleganModel, clips: list[dict], cache_dir: Path) -> dict:
             values.setdefault(method, {})[clip["video"]] = dict(zip(rows.tolist(), v))
         print(f"{method}: built and solved in {time.perf_counter() - t0:.1f} s", file=sys.stderr)
     out["_fer"] = fer_agreement(model, clips[0], values)
-    lib = library_values(model)
-    if lib is not None:               # the other methods' meshes checked as cyclegan's: folds the rig itself makes
+    if model.library is not None:     # the other methods' meshes checked as cyclegan's: folds the rig itself makes
         out["_flips"] = {}
         for method in ("arkit", "exprgen"):
             v = np.array(list(values[method][clips[0]["video"]].values()), np.float64)
             mesh = model.reconstruct(v)
-            ref = nearest_library_mesh(model, v, lib)
+            ref = model.reconstruct(model.nearest_library(v))
             out["_flips"][method] = (validity(model, mesh, ref)[1], flipped_frames(model, mesh, ref), len(v))
     return out
 
@@ -245,7 +225,8 @@ def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, other
                      f"{100 * clip['projection_median']:.1f} % | ≤ 10 % "
                      f"{'met' if clip['projection_median'] <= 0.10 else 'not met'} |")
         lines.append(f"| edge-length change vs the nearest pose-library mesh, {clip['video']} (median) | "
-                     f"{100 * clip['edge_median']:.1f} %; flipped: {clip['flipped']} triangle-frames in "
+                     f"{100 * clip['edge_median']:.1f} %; frames the fold guard moved towards the nearest library "
+                     f"pose: {clip['unfolded']}; flipped after it: {clip['flipped']} triangle-frames in "
                      f"{clip.get('flipped_frames', '?')} of {clip['frames']} frames | ≤ 5 %, none "
                      f"{'met' if clip['edge_median'] <= 0.05 and clip['flipped'] == 0 else 'not met'} |")
     for size, v in ms.items():
@@ -285,7 +266,7 @@ def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, other
     flips = (others or {}).get("_flips")
     if flips:
         lines += ["", f"Flipped triangles on {mouth['video']} against the nearest pose-library mesh, the other methods' "
-                  "meshes (their values through the rig's basis) counted the same way: cyclegan "
+                  "meshes (their values through the rig's basis, no fold guard) counted the same way: cyclegan "
                   f"{mouth['flipped']} triangle-frames in {mouth['flipped_frames']} of {mouth['frames']} frames; " +
                   "; ".join(f"{m} {a} in {b} of {n}" for m, (a, b, n) in flips.items()) +
                   ". The rig itself folds: its own library poses turn triangles over against the neutral mesh "

@@ -493,7 +493,8 @@ class Trainer:
         onnx_diff = float(np.abs(got - ref).max())
         d = self.data
         char = {k: d[k] for k in CODEC_KEYS}
-        char.update(keys=d["keys"], ranges=d["ranges"], basis=d["basis"], landmark_ids=d["landmark_ids"])
+        char.update(keys=d["keys"], ranges=d["ranges"], basis=d["basis"], landmark_ids=d["landmark_ids"],
+                    pose_values=d["pose_values"])      # the library poses: run time's fold guard
         tmp = self.out / (M.CHARACTER + ".tmp.npz")
         np.savez_compressed(tmp, **char)
         os.replace(tmp, self.out / M.CHARACTER)

@@ -94,8 +94,7 @@ class CycleganMethod(Method):
         t0 = time.perf_counter()
         maps = self.model.maps(crops)
         t_net = time.perf_counter() - t0
-        verts = self.model.vertices(maps)
-        values = self.model.project(verts, self.keep)
+        verts, values, unfolded = self.model.solve_maps(maps, self.keep)
         out = np.full((source.frame_count, len(self.controls)), np.nan)
         out[frames] = values
         disp = np.linalg.norm((verts - self.model.codec.neutral[None]).reshape(len(verts), -1), axis=1)
@@ -108,5 +107,6 @@ class CycleganMethod(Method):
             vertices[frames] = verts
         report["cyclegan"] = dict(report["cyclegan"], frames=int(len(frames)), output=self.settings_["cyclegan_output"],
                                   network_ms_per_frame=round(1000 * t_net / max(len(frames), 1), 2),
+                                  unfolded_frames=unfolded,
                                   projection_residual_median=float(np.median(rel)) if len(rel) else None)
         return Solution(list(self.controls), out, report, vertices=vertices)

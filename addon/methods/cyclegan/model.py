@@ -66,6 +66,7 @@ class CycleganModel:
     def __init__(self, folder: Path, meta: dict, codec: PositionMap, keys: list[str], ranges: np.ndarray,
                  basis: np.ndarray, landmark_ids: np.ndarray, threads: int = 1):
         import onnxruntime as ort
+        self.library: np.ndarray | None = None      # (K, C) the library poses (``load`` fills it)
         self.folder, self.meta, self.codec = folder, meta, codec
         self.keys, self.ranges, self.basis, self.landmark_ids = keys, ranges, basis, landmark_ids
         self.size = int(meta["map_size"])
@@ -102,8 +103,14 @@ class CycleganModel:
         with np.load(folder / CHARACTER, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
         codec = PositionMap.from_arrays(data)
-        return cls(folder, meta, codec, [str(k) for k in data["keys"]], np.asarray(data["ranges"], np.float64),
-                   np.asarray(data["basis"], np.float32), np.asarray(data["landmark_ids"], np.int64), threads)
+        model = cls(folder, meta, codec, [str(k) for k in data["keys"]], np.asarray(data["ranges"], np.float64),
+                    np.asarray(data["basis"], np.float32), np.asarray(data["landmark_ids"], np.int64), threads)
+        library = data.get("pose_values")
+        if library is None and (folder / "data.npz").is_file():     # a model exported before they were kept
+            with np.load(folder / "data.npz", allow_pickle=False) as z:
+                library = z["pose_values"] if "pose_values" in z.files else None
+        model.library = None if library is None else np.asarray(library, np.float64)
+        return model
 
     @property
     def character(self) -> str:
@@ -159,6 +166,55 @@ class CycleganModel:
             lo = np.where(keep, lo, rest)
             hi = np.where(keep, hi, rest)
         return box_least_squares(self._gram, d @ self._a.T, lo, hi)
+
+    def nearest_library(self, values: np.ndarray) -> np.ndarray:
+        """(N, C) per row the library pose (``library``: the poses domain B was made of) whose rig mesh is
+        nearest over every vertex (the basis' Gram quadratic form; both are blends of the basis)."""
+        lib, g = self.library, self._gram
+        q = np.einsum("kc,cd,kd->k", lib, g, lib)
+        v = np.asarray(values, np.float64)
+        d = np.einsum("nc,cd,nd->n", v, g, v)[:, None] - 2 * v @ g @ lib.T + q[None]
+        return lib[np.argmin(d, 1)]
+
+    def folds(self, values: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """(N,) triangles of the rig mesh at ``values`` whose normal points against the one at ``reference``."""
+        tri = np.asarray(self.codec.mesh.triangle_vertices)
+
+        def normals(v):
+            p = self.reconstruct(v)
+            return np.cross(p[:, tri[:, 1]] - p[:, tri[:, 0]], p[:, tri[:, 2]] - p[:, tri[:, 0]])
+        return ((normals(values) * normals(reference)).sum(2) < 0).sum(1)
+
+    def unfold(self, values: np.ndarray, keep: np.ndarray | None = None, steps: int = 8) -> tuple[np.ndarray, int]:
+        """Control values without folded triangles: a frame whose rig mesh turns a triangle over against
+        the nearest library pose's (a combination the library has no near pose of: the koala's eyes shut
+        with both brows fully down) is moved towards that pose, the least share of the way (of ``steps``)
+        that unfolds it (``keep``: only those controls move). Returns (values, frames that folded);
+        unchanged without a stored library."""
+        v = np.asarray(values, np.float64).copy()
+        if self.library is None or not len(v):
+            return v, 0
+        near = self.nearest_library(v)
+        if keep is not None:
+            near = np.where(np.asarray(keep, bool)[None], near, v)
+        bad = np.flatnonzero(self.folds(v, near) > 0)
+        for i in bad:
+            for t in np.arange(1, steps + 1) / steps:
+                w = v[i] + t * (near[i] - v[i])
+                if self.folds(w[None], near[i][None])[0] == 0:
+                    v[i] = w
+                    break
+        return v, int(len(bad))
+
+    def solve_maps(self, maps: np.ndarray, keep: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+        """(vertices (N, V, 3), control values (N, C), frames unfolded) of (N, S, S, 3) maps: decoded
+        (``vertices``), projected (``project``), unfolded (``unfold``; the vertices follow the values' change)."""
+        verts = self.vertices(maps)
+        values = self.project(verts, keep)
+        fixed, folded = self.unfold(values, keep)
+        if folded:
+            verts = verts + self.reconstruct(fixed) - self.reconstruct(values)
+        return verts, fixed, folded
 
     def reconstruct(self, values: np.ndarray) -> np.ndarray:
         """(N, V, 3) positions of control values (N, C) through the linear basis."""
