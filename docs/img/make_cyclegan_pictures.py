@@ -140,13 +140,7 @@ def main():
     try:
         if args.train_minutes:
             train(work, args.model, args.train_minutes, log)
-        n = len(X.performance()[1])
-        done = [frames_dir / f"frame_{i:04d}.png" for i in range(n)]
-        if args.keep is not None and all(p.exists() for p in done):
-            actor = [cv2.imread(str(p)) for p in done]
-        else:
-            actor = X.render_actor(frames_dir)
-        log(f"actor: {len(actor)} frames")
+        actor = X.actor_frames(frames_dir, args.keep is not None, log)
         tracks = api.track(frames_dir, fps=X.FPS)
         exprgen = X.retarget(tracks, "koala.blend", "koala", work / "cache-koala", 1, log, sheet=False)
         projected, raw, report = cyclegan(tracks, args.model, log)
@@ -163,7 +157,8 @@ def main():
         note = X.caption(rows[0].shape[1], [
             (f"cyclegan: model {args.model.name} ({_trained_on(args.model)}); the frames shown are held out;", (200, 200, 200)),
             (f"projection residual median {report['cyclegan'].get('projection_residual_median', 0):.2f} of the "
-             f"displacement; network {report['cyclegan'].get('network_ms_per_frame')} ms a frame", (200, 200, 200))])
+             f"displacement; network {report['cyclegan'].get('network_ms_per_frame')} ms a frame; fold guard moved "
+             f"{report['cyclegan'].get('unfolded_frames')} of {report['cyclegan'].get('frames')} frames", (200, 200, 200))])
         sep = np.full((2, rows[0].shape[1], 3), 20, np.uint8)
         out = []
         for r in rows + [note]:

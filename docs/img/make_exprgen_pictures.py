@@ -143,6 +143,19 @@ def render_actor(folder: Path, perf: tuple[list[str], np.ndarray] | None = None,
     return frames
 
 
+def actor_frames(frames_dir: Path, reuse: bool, log) -> list[np.ndarray]:
+    """The actor's frames (BGR): those of an earlier run in ``frames_dir`` when ``reuse`` (``--keep``)
+    and complete, else rendered there."""
+    n = len(performance()[1])
+    done = [frames_dir / f"frame_{i:04d}.png" for i in range(n)]
+    if reuse and all(p.exists() for p in done):
+        log(f"actor: {n} frames reused from {frames_dir}")
+        return [cv2.imread(str(p)) for p in done]
+    actor = render_actor(frames_dir)
+    log(f"actor: {len(actor)} frames rendered to {frames_dir}")
+    return actor
+
+
 def name_blind(obj, seed: int) -> dict:
     """Rename the shape keys (Basis excepted) k00, k01, ... in shuffled order; {new: old}."""
     keys = obj.data.shape_keys
@@ -289,14 +302,7 @@ def main():
     frames_dir = work / "actor"
     frames_dir.mkdir(parents=True, exist_ok=True)
     try:
-        n = len(performance()[1])
-        done = [frames_dir / f"frame_{i:04d}.png" for i in range(n)]
-        if args.keep is not None and all(p.exists() for p in done):
-            actor = [cv2.imread(str(p)) for p in done]     # --keep: the frames of an earlier run
-            log(f"actor: {n} frames reused from {frames_dir}")
-        else:
-            actor = render_actor(frames_dir)
-            log(f"actor: {len(actor)} frames rendered to {frames_dir}")
+        actor = actor_frames(frames_dir, args.keep is not None, log)
         tracks = api.track(frames_dir, fps=FPS)
         track = tracks.main_track()
         log(f"tracked: {len(tracks.tracks)} track(s), main track {len(track.frames)}/{tracks.frame_count} frames")
