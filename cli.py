@@ -344,19 +344,18 @@ def build_parser() -> argparse.ArgumentParser:
                 media="folder with the clips and stills")
     fb.add_argument("--no-cost", action="store_true", help="skip the cost runs (tracks and people only)")
 
-    cgb = sub.add_parser("bench-cyclegan", help="a trained cyclegan model against issue 10's gates (docs/benchmarks.md)",
-                         description="Mouth opening on the output mesh vs the human's inner-lip gap, each eyelid vs the "
-                                     "human's, shape-key projection vs mesh output, mesh validity and inference ms per "
-                                     "frame on one core (training/cyclegan/bench.py); writes docs/benchmarks.md.")
+    cgb = _bench(sub, "bench-cyclegan", "a trained cyclegan model against issue 10's gates (docs/benchmarks.md)",
+                 "Mouth opening on the output mesh vs the human's inner-lip gap, each eyelid vs the human's, shape-key "
+                 "projection vs mesh output, mesh validity and inference ms per frame on one core "
+                 "(training/cyclegan/bench.py); writes docs/benchmarks.md.")
     cgb.add_argument("--model", required=True, metavar="DIR", help="model folder (cli.py character train-cyclegan)")
-    cgb.add_argument("--video", default=str(HERE.parent / "shared" / "data" / "media" / "obama.mp4"),
+    cgb.add_argument("--video", default=str(MEDIA_DIR / "obama.mp4"),
                      help="clip for the mouth (default the shared obama.mp4)")
-    cgb.add_argument("--eyes-video", default=str(HERE.parent / "shared" / "data" / "media" / "short_hamilton_clip.mp4"),
+    cgb.add_argument("--eyes-video", default=str(MEDIA_DIR / "short_hamilton_clip.mp4"),
                      help="clip for the eyes (default the shared hamilton clip; '' for none)")
     cgb.add_argument("--no-compare", action="store_true", help="skip the side-by-side with arkit and exprgen (bpy)")
     cgb.add_argument("--cache", default=None, metavar="DIR", help="cache folder for exprgen's pose library and model "
                      "in the side-by-side (default .cache/cyclegan)")
-    cgb.add_argument("--write", default=str(BENCHMARKS_MD), help="markdown file to update")
     pmb = _bench(sub, "bench-posmap", "position-map round trip on every shared character (issue 10; "
                                       "docs/benchmarks.md)",
                  "Every shared character's mesh -> UV position map -> mesh: the round-trip error over the neutral and "
@@ -686,14 +685,14 @@ def _declare_bone_ranges(mimic_api, items: list[str], names) -> None:
 
     from mimic.addon.errors import InputError
     from mimic.addon.retarget.character import parse_bone_range
+    from mimic.operators.scene_data import deforming_armatures
 
     if not items:
         return
     per = {n: [] for n in names}
     for item in items:
         arm = parse_bone_range(item).object
-        hit = [n for n in names if (o := bpy.data.objects.get(n)) is not None
-               and any(m.type == "ARMATURE" and m.object is not None and m.object.name == arm for m in o.modifiers)]
+        hit = [n for n in names if (o := bpy.data.objects.get(n)) is not None and arm in deforming_armatures(o)]
         if not hit:
             raise InputError(f"--bone-range {item}: armature '{arm}' deforms none of the targets "
                              f"({', '.join(names)})")
@@ -939,21 +938,17 @@ class _BlenderLogToStderr:
     (printed once as ``warning:`` lines by the caller)."""
 
     def __enter__(self):
-        import os
-        sys.stdout.flush()
-        self._saved = os.dup(1)
-        os.dup2(2, 1)
+        from mimic.addon.progress import stdout_to_stderr
+        self._redirect = stdout_to_stderr()
+        self._redirect.__enter__()
         self._warnings = warnings.catch_warnings(record=True)
         self.caught = self._warnings.__enter__()
         warnings.simplefilter("always", UserWarning)
         return self
 
     def __exit__(self, *exc):
-        import os
         self._warnings.__exit__(*exc)
-        sys.stdout.flush()
-        os.dup2(self._saved, 1)
-        os.close(self._saved)
+        self._redirect.__exit__(*exc)
         return False
 
 
@@ -1078,16 +1073,12 @@ def _character_posmap(args) -> int:
 def _character_train_cyclegan(mimic, args) -> int:
     """``character train-cyclegan``: both domains' data, then the trainer in a subprocess."""
     import json
-    import math
 
     from mimic.addon.errors import InputError
     from mimic.addon.progress import StderrProgress
     from mimic.operators import cyclegan_data as cd
     out = Path(args.out)
-    if not 64 <= args.size <= 128:
-        raise InputError(f"--size must lie in 64-128 px for training on a CPU, got {args.size}")
-    if not (math.isfinite(args.minutes) and args.minutes > 0):
-        raise InputError(f"--minutes must be a positive number, got {args.minutes}")
+    cd.check_training(args.size, args.minutes)
     for v in args.video:
         if not Path(v).exists():
             raise InputError(f"--video not found: {v}")

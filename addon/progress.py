@@ -5,6 +5,8 @@ Long-running core functions take ``progress: Callable[[Progress], bool | None]``
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -53,3 +55,18 @@ class StderrProgress:
         if now - self._last >= self.interval or final:
             self._last = now
             print(p.line(), file=self.stream, flush=True)
+
+
+@contextlib.contextmanager
+def stdout_to_stderr():
+    """Meanwhile, what is written to file descriptor 1 (Blender's own lines: file reads, Cycles render
+    lines) goes to stderr, so stdout holds only a command's results."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)

@@ -109,7 +109,7 @@ def prepare(target, mapping: Mapping | str | os.PathLike | None = None, head_bon
 
 
 def set_bone_ranges(target, ranges: Iterable[str]) -> list[str]:
-    """Declare pose-bone channels a learned method (exprgen, cmlp, cyclegan's projection) may drive on
+    """Declare pose-bone channels the learned methods ``exprgen`` and ``cmlp`` may drive on
     mesh ``target``, each with its range: ``'Rig:pose.bones["jaw"].rotation_euler[0]=-0.4:0.1'``
     (``docs/exprgen.md``, "Bone rigs"; radians for rotations, the bone's own axes for locations). A rig
     often has no limits set, so no channel is sampled without a declared range. The armature must

@@ -229,13 +229,15 @@ def rig_digest(obj) -> str:
             h.update(f"{d.data_path}[{d.array_index}]={d.driver.type}:{d.driver.expression}".encode())
     for m in obj.modifiers:
         h.update(f"{m.type}:{m.name}:{m.show_viewport}".encode())
-        if m.type == "ARMATURE" and m.object is not None and obj.get("mimic_bone_ranges"):
-            # declared bone channels: what a bone does is its rest placement and the skin weights
-            for b in m.object.data.bones:
+    from .scene_data import BONE_RANGES, deforming_armatures
+    if obj.get(BONE_RANGES):
+        # declared bone channels: what a bone does is its rest placement and the skin weights
+        for arm in deforming_armatures(obj):
+            for b in bpy.data.objects[arm].data.bones:
                 h.update(f"{b.name}:{b.parent.name if b.parent else ''}".encode())
                 h.update(np.round(np.array(b.matrix_local, np.float64), 6).tobytes())
-            for v in obj.data.vertices:
-                h.update(np.array([(g.group, round(g.weight, 6)) for g in v.groups], np.float64).tobytes())
+        for v in obj.data.vertices:
+            h.update(np.array([(g.group, round(g.weight, 6)) for g in v.groups], np.float64).tobytes())
     return h.hexdigest()
 
 

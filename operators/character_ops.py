@@ -492,14 +492,13 @@ class MIMIC_OT_character_train(_ForObject, Operator):
 
 def _pose_bone_items(self, context):
     """The pose bones of the armatures deforming the chosen target (enum items)."""
-    items = []
+    from .scene_data import deforming_armatures
     try:
         obj = _mesh_of(_item_for(context.scene, self.object_name))
     except Exception:
         return [("", "(no mesh target)", "")]
-    for m in obj.modifiers:
-        if m.type == "ARMATURE" and m.object is not None:
-            items += [(f"{m.object.name}\t{b.name}", f"{m.object.name}: {b.name}", "") for b in m.object.pose.bones]
+    items = [(f"{arm}\t{b.name}", f"{arm}: {b.name}", "") for arm in deforming_armatures(obj)
+             for b in bpy.data.objects[arm].pose.bones]
     _pose_bone_items.cache = items or [("", "(no armature deforms it)", "")]   # Blender needs the strings kept
     return _pose_bone_items.cache
 
@@ -522,7 +521,7 @@ class MIMIC_OT_bone_range_add(_ForObject, Operator):
         return context.window_manager.invoke_props_dialog(self)
 
     def execute(self, context):
-        from ..addon.retarget.character import Control, BONE, format_bone_range
+        from ..addon.retarget.character import Control, BONE, format_bone_range, parse_bone_range
         try:
             obj = _mesh_of(_item_for(context.scene, self.object_name))
             declared = api.bone_ranges(obj)            # a broken stored declaration: said first
@@ -532,8 +531,9 @@ class MIMIC_OT_bone_range_add(_ForObject, Operator):
             lo, hi = self.minimum, self.maximum
             if self.channel.startswith("rotation"):
                 lo, hi = math.radians(lo), math.radians(hi)
-            text = format_bone_range(Control(BONE, arm, bone, channel=self.channel, minimum=lo, maximum=hi))
-            keep = [t for t in declared if not t.startswith(text.rsplit("=", 1)[0] + "=")]
+            new = Control(BONE, arm, bone, channel=self.channel, minimum=lo, maximum=hi)
+            keep = [t for t in declared if parse_bone_range(t).key != new.key]     # the same channel: replaced
+            text = format_bone_range(new)
             stored = api.set_bone_ranges(obj, keep + [text])
         except Exception as exc:
             return report_error(self, exc)

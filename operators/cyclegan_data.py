@@ -109,6 +109,16 @@ def write_training_data(path, character: dict, human: dict, blend: str = "") -> 
             np.savez(fh, **character, **human, blend=np.str_(blend))
 
 
+def check_training(size: int, minutes: float, size_name: str = "--size", minutes_name: str = "--minutes") -> None:
+    """The settings a CPU training takes: maps of 64-128 px and a positive, finite budget (InputError
+    naming the setting as the caller calls it)."""
+    import math
+    if not 64 <= size <= 128:
+        raise InputError(f"{size_name} must lie in 64-128 px for training on a CPU, got {size}")
+    if not (math.isfinite(minutes) and minutes > 0):
+        raise InputError(f"{minutes_name} must be a positive number, got {minutes}")
+
+
 def trainer_command(data, out, minutes: float, restart: bool = False, steps: int = 0, extra=()) -> tuple[list, str]:
     """(argv, working folder) of the trainer subprocess (SIGTERM stops it early; it still exports the best)."""
     root = trainer_module()

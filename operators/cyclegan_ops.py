@@ -25,6 +25,7 @@ from bpy.props import FloatProperty, IntProperty, StringProperty
 from bpy.types import Operator
 
 from ..addon.errors import InputError
+from ..addon.methods.cyclegan.model import missing_files
 from ..addon.progress import Progress
 from . import cyclegan_data as cd
 from . import state
@@ -62,16 +63,13 @@ class TrainJob:
         obj = _mesh_of(item)
         if obj.mode == "EDIT":
             raise InputError("leave Edit Mode first (the position maps need the object's evaluated mesh)")
-        if not 64 <= size <= 128:
-            raise InputError(f"the map size must lie in 64-128 px for training on a CPU, got {size}")
-        if not minutes > 0:
-            raise InputError(f"the training budget must be a positive number of minutes, got {minutes}")
+        cd.check_training(size, minutes, "the map size", "the training budget (minutes)")
         cd.trainer_module()                             # an installed extension cannot train: said now
         self.tracks = state.current_tracks(scene)
         if self.tracks.kind == "livelink":
             raise InputError("a Live Link take has no face images: track a video for CycleGAN's domain A")
         self.face = state.face_arg(face_of(item))
-        self.name, self.item_name = obj.name, item.object.name
+        self.name = obj.name
         self.out = Path(folder) if folder else default_folder(obj.name)
         self.minutes, self.size, self.samples, self.steps = float(minutes), int(size), int(samples), int(steps)
         self.stage = 0
@@ -143,15 +141,12 @@ class TrainJob:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
 
-    def model_ready(self) -> bool:
-        return (self.out / "generator.onnx").is_file() and (self.out / "cyclegan.json").is_file()
-
     def finish(self, op, context) -> set:
-        if self.returncode != 0 or not self.model_ready():
+        if self.returncode != 0 or missing_files(self.out):
             tail = " | ".join(list(self.lines)[-3:])
             return report_error(op, InputError(f"the trainer failed (exit {self.returncode}): {tail}"),
                                 "CycleGAN training failed")
-        item = _item_for(context.scene, self.item_name)
+        item = _item_for(context.scene, self.name)
         item.options.cyclegan.model = str(self.out)
         how = "stopped early (Esc); the best checkpoint so far was exported" if self.stopping else "trained"
         return report_status(op, context, f"{self.name}: CycleGAN model {how} in "

@@ -163,10 +163,15 @@ def _face_locations(arm, char: Character) -> list[Control]:
     return out
 
 
-def _driven_paths(idb) -> set[str]:
-    """Data paths of ``idb`` that a driver sets (a key on them would have no effect)."""
+def _driven(idb) -> set[tuple[str, int]]:
+    """(data path, array index) of what a driver of ``idb`` sets (a key there would have no effect)."""
     ad = getattr(idb, "animation_data", None)
-    return {fc.data_path for fc in ad.drivers} if ad is not None else set()
+    return {(fc.data_path, fc.array_index) for fc in ad.drivers} if ad is not None else set()
+
+
+def _driven_paths(idb) -> set[str]:
+    """Data paths of ``idb`` that a driver sets, any index."""
+    return {path for path, _ in _driven(idb)}
 
 
 def _linked(idb) -> bool:
@@ -190,8 +195,9 @@ def _check_editable(obj) -> None:
 BONE_RANGES = "mimic_bone_ranges"    # custom property on a mesh: JSON list of declared bone ranges
 
 
-def _deforming_armatures(obj) -> set[str]:
-    return {m.object.name for m in getattr(obj, "modifiers", ()) if m.type == "ARMATURE" and m.object is not None}
+def deforming_armatures(obj) -> list[str]:
+    """Names of the armatures that deform ``obj`` (its Armature modifiers' objects, in modifier order)."""
+    return [m.object.name for m in getattr(obj, "modifiers", ()) if m.type == "ARMATURE" and m.object is not None]
 
 
 def check_bone_ranges(obj: bpy.types.Object, texts) -> list[Control]:
@@ -199,7 +205,7 @@ def check_bone_ranges(obj: bpy.types.Object, texts) -> list[Control]:
     checked against the scene: the armature exists and deforms ``obj`` (an Armature modifier), the
     bone exists, an Euler channel is not on an axis-angle bone, and no driver sets the channel."""
     out = []
-    deformers = _deforming_armatures(obj) if obj.type == "MESH" else set()
+    deformers = set(deforming_armatures(obj)) if obj.type == "MESH" else set()
     for text in texts:
         c = parse_bone_range(text)
         arm = bpy.data.objects.get(c.object)
@@ -215,9 +221,7 @@ def check_bone_ranges(obj: bpy.types.Object, texts) -> list[Control]:
             raise InputError(f"bone range '{text}': bone '{c.name}' uses axis-angle rotation; set it to "
                              f"quaternion or Euler")
         attr, _, rest = c.channel.partition("[")
-        path = f'pose.bones["{bpy.utils.escape_identifier(c.name)}"].{attr}'
-        if any(d.data_path == path and d.array_index == int(rest.rstrip("]"))
-               for d in (arm.animation_data.drivers if arm.animation_data else ())):
+        if (f'pose.bones["{bpy.utils.escape_identifier(c.name)}"].{attr}', int(rest.rstrip("]"))) in _driven(arm):
             raise InputError(f"bone range '{text}': a driver sets that channel, which would override every key")
         if any(d.key == c.key for d in out):
             raise InputError(f"bone range '{text}': that channel is declared twice")

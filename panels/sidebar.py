@@ -233,10 +233,12 @@ def _draw_cyclegan(layout, settings, item) -> None:
     obj = item.object
     box = layout.box()
     box.label(text=f"{obj.name} (CycleGAN)", icon="OUTLINER_OB_MESH" if obj.type == "MESH" else "ERROR")
+    from ..addon.methods.cyclegan.model import missing_files
     folder = bpy.path.abspath(item.options.cyclegan.model) if item.options.cyclegan.model else ""
-    ready = bool(folder) and (Path(folder) / "generator.onnx").is_file()
+    missing = missing_files(folder) if folder else []
+    ready = bool(folder) and not missing
     box.label(text=f"Model: {Path(folder).name}" if ready else
-              ("Model: no generator.onnx in that folder" if folder else "No model yet: train one"),
+              (f"Model: not a finished model ({', '.join(missing)} missing)" if folder else "No model yet: train one"),
               icon="CHECKMARK" if ready else "INFO")
     row = box.row(align=True)
     row.prop(settings, "cyclegan_minutes")

@@ -12,7 +12,7 @@ projection (the keys output). Measured:
 - **projection**: the shape-key output's distance to the mesh output per frame, as a fraction of the
   mesh output's displacement norm (gate ≤ 10 %, median);
 - **validity**: per frame the median relative edge-length change of the output mesh against the
-  nearest pose-library mesh (of the poses domain B was made of, from the model folder's data.npz;
+  nearest pose-library mesh (of the poses domain B was made of, kept with the model;
   gate ≤ 5 %) and the triangles flipped against it;
 - **FER** (with the side by side): FER's class on the actor's frames against renders of the character
   at each method's values, and whether FER reads the character at all;
@@ -40,7 +40,7 @@ import _package  # noqa: E402
 _package.ensure()
 
 from mimic.addon.methods.cyclegan import crops as C  # noqa: E402
-from mimic.addon.methods.cyclegan.model import CycleganModel  # noqa: E402
+from mimic.addon.methods.cyclegan.model import CycleganModel, flipped  # noqa: E402
 from mimic.addon.methods.exprgen import features as F  # noqa: E402
 from mimic.addon.dev.metrics import pearson  # noqa: E402
 
@@ -70,15 +70,15 @@ def _edges(tri: np.ndarray) -> np.ndarray:
     return np.unique(np.sort(e, axis=1), axis=0)
 
 
-def validity(model: CycleganModel, mesh: np.ndarray, ref: np.ndarray) -> tuple[float, int]:
+def validity(model: CycleganModel, mesh: np.ndarray, ref: np.ndarray) -> tuple[float, int, int]:
+    """(median over frames of the median relative edge-length change against ``ref``, flipped
+    triangle-frames, frames with a flipped triangle)."""
     tri = np.asarray(model.codec.mesh.triangle_vertices)
     e = _edges(tri)
     ln = lambda v: np.linalg.norm(v[:, e[:, 0]] - v[:, e[:, 1]], axis=2)   # noqa: E731
-    lr = ln(ref)
-    rel = np.abs(ln(mesh) / np.maximum(lr, 1e-12) - 1.0)
-    n = lambda v: np.cross(v[:, tri[:, 1]] - v[:, tri[:, 0]], v[:, tri[:, 2]] - v[:, tri[:, 0]])   # noqa: E731
-    flipped = int(((n(mesh) * n(ref)).sum(2) < 0).sum())
-    return float(np.median(np.median(rel, axis=1))), flipped
+    rel = np.abs(ln(mesh) / np.maximum(ln(ref), 1e-12) - 1.0)
+    flips = flipped(tri, mesh, ref)
+    return float(np.median(np.median(rel, axis=1))), int(flips.sum()), int(flips.any(1).sum())
 
 
 def timing(model: CycleganModel, size: int, runs: int = 60) -> float:
@@ -106,20 +106,16 @@ def run_clip(model: CycleganModel, video: Path) -> dict:
     proj = np.linalg.norm((keys - mesh).reshape(len(mesh), -1), axis=1) / np.maximum(disp, 1e-12)
     h = human_openings(track.landmarks[ok])
     c, ck = character_openings(model, mesh), character_openings(model, keys)
-    lib = model.library
-    ref = model.reconstruct(model.nearest_library(values)) if lib is not None else keys
-    edge, flipped = validity(model, mesh, ref)
-    return {"unfolded": unfolded, "reference": "the nearest pose-library mesh" if lib is not None else
-            "the shape-key projection (no data.npz with the pose library in the model folder)","video": video.name, "frames": int(len(frames)), "human": h, "mesh": c, "keys": ck,
-            "projection_median": float(np.median(proj)), "edge_median": edge, "flipped": flipped,
-            "flipped_frames": int(flipped_frames(model, mesh, ref)), "values": values, "tracks": tracks,
-            "track": track, "frames_index": np.asarray(frames), "path": str(video)}
-
-
-def flipped_frames(model: CycleganModel, mesh: np.ndarray, ref: np.ndarray) -> int:
-    tri = np.asarray(model.codec.mesh.triangle_vertices)
-    n = lambda v: np.cross(v[:, tri[:, 1]] - v[:, tri[:, 0]], v[:, tri[:, 2]] - v[:, tri[:, 0]])   # noqa: E731
-    return int(((n(mesh) * n(ref)).sum(2) < 0).any(1).sum())
+    has_library = model.library is not None
+    ref = model.reconstruct(model.nearest_library(values)) if has_library else keys
+    edge, flips, flip_frames = validity(model, mesh, ref)
+    return {"video": video.name, "frames": int(len(frames)), "human": h, "mesh": c, "keys": ck,
+            "projection_median": float(np.median(proj)), "edge_median": edge, "flipped": flips,
+            "flipped_frames": flip_frames, "unfolded": unfolded,
+            "reference": "the nearest pose-library mesh" if has_library else
+            "the shape-key projection (the model keeps no pose library)",
+            "values": values, "tracks": tracks, "track": track, "frames_index": np.asarray(frames),
+            "path": str(video)}
 
 
 def compare(model: CycleganModel, clips: list[dict], cache_dir: Path) -> dict:
@@ -157,7 +153,7 @@ def compare(model: CycleganModel, clips: list[dict], cache_dir: Path) -> dict:
             v = np.array(list(values[method][clips[0]["video"]].values()), np.float64)
             mesh = model.reconstruct(v)
             ref = model.reconstruct(model.nearest_library(v))
-            out["_flips"][method] = (validity(model, mesh, ref)[1], flipped_frames(model, mesh, ref), len(v))
+            out["_flips"][method] = (*validity(model, mesh, ref)[1:], len(v))
     return out
 
 
@@ -175,8 +171,7 @@ def fer_agreement(model: CycleganModel, clip: dict, values: dict) -> dict:
     from mimic.operators.scene_data import describe
     from training import bench_exprgen as BE
     obj = bpy.data.objects[model.character]
-    character = describe(obj)
-    controls = [character.find(k) for k in model.keys]
+    controls = describe(obj).find_all(model.keys, lambda key: f"'{obj.name}' has no control {key} of the model")
     fer = ExpressionClassifier(runtime.model_path("fer_emotion"))
     cyc = dict(zip(clip["frames_index"].tolist(), clip["values"]))
     common = sorted(set(cyc) & set(values["arkit"][clip["video"]]) & set(values["exprgen"][clip["video"]]))
@@ -308,19 +303,13 @@ def main(args) -> int:
             print(f"note: cannot time the generator at 128 px ({exc})", file=sys.stderr)
     others = None
     if not getattr(args, "no_compare", False):
-        import os
-        sys.stdout.flush()
-        saved = os.dup(1)
-        os.dup2(2, 1)                 # Blender's own lines (file reads, exprgen's renders) to stderr
+        from mimic.addon.progress import stdout_to_stderr
         try:
-            others = compare(model, [c for c in (mouth, eyes) if c is not None],
-                             Path(getattr(args, "cache", None) or ROOT / ".cache" / "cyclegan"))
+            with stdout_to_stderr():      # Blender's own lines (file reads, the renders) to stderr
+                others = compare(model, [c for c in (mouth, eyes) if c is not None],
+                                 Path(getattr(args, "cache", None) or ROOT / ".cache" / "cyclegan"))
         except (ImportError, FileNotFoundError) as exc:
             print(f"note: no side-by-side with arkit / exprgen ({exc})", file=sys.stderr)
-        finally:
-            sys.stdout.flush()
-            os.dup2(saved, 1)
-            os.close(saved)
     section = report(model, mouth, eyes, ms, others)
     print(section)
     card = Path(model.folder) / "model_card.md"

@@ -33,6 +33,20 @@ VERSION = 1
 META, GENERATOR, CHARACTER, CARD = "cyclegan.json", "generator.onnx", "character.npz", "model_card.md"
 
 
+def missing_files(folder) -> list[str]:
+    """The files a finished model folder needs (``META``, ``GENERATOR``, ``CHARACTER``) that ``folder`` lacks."""
+    return [n for n in (META, GENERATOR, CHARACTER) if not (Path(folder) / n).is_file()]
+
+
+def flipped(triangles: np.ndarray, mesh: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """(N, T) bool: triangle t of mesh n (N, V, 3) has its normal against the one on ``reference`` (N, V, 3)."""
+    tri = np.asarray(triangles)
+
+    def normals(v):
+        return np.cross(v[:, tri[:, 1]] - v[:, tri[:, 0]], v[:, tri[:, 2]] - v[:, tri[:, 0]])
+    return (normals(mesh) * normals(reference)).sum(2) < 0
+
+
 def sha256(path: Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
@@ -67,6 +81,7 @@ class CycleganModel:
                  basis: np.ndarray, landmark_ids: np.ndarray, threads: int = 1):
         import onnxruntime as ort
         self.library: np.ndarray | None = None      # (K, C) the library poses (``load`` fills it)
+        self._decoded: tuple | None = None          # the codec's error per control, its decoded basis (lazy)
         self.folder, self.meta, self.codec = folder, meta, codec
         self.keys, self.ranges, self.basis, self.landmark_ids = keys, ranges, basis, landmark_ids
         self.size = int(meta["map_size"])
@@ -88,7 +103,7 @@ class CycleganModel:
         if not folder.is_dir():
             raise InputError(f"cyclegan model folder not found: {folder} (train one: cli.py character "
                              f"train-cyclegan --blend B --target OBJ --video V --out {folder})")
-        missing = [n for n in (META, GENERATOR, CHARACTER) if not (folder / n).is_file()]
+        missing = missing_files(folder)
         if missing:
             raise InputError(f"{folder} is not a finished cyclegan model: {', '.join(missing)} missing "
                              f"(training still running, or stopped before its export?)")
@@ -125,17 +140,17 @@ class CycleganModel:
             out.append(y.transpose(0, 2, 3, 1) * self.map_scale)
         return np.concatenate(out) if out else np.zeros((0, self.size, self.size, 3), np.float32)
 
-    @property
-    def codec_error(self) -> np.ndarray:
-        """(C, V, 3) the codec's own round-trip error per unit of each control: its basis displacement
-        minus that displacement encoded into a map and decoded again (the codec is linear in the
-        displacement, so any rig mesh's error is the values' blend of these; measured to 1e-9)."""
-        if getattr(self, "_codec_error", None) is None:
-            n = self.codec.neutral
-            self._codec_error = np.stack([b - (self.codec.decode(self.codec.encode(n + b)) - n)
-                                          for b in self.basis.astype(np.float64)]) if len(self.basis) else \
-                np.zeros((0, *n.shape))
-        return self._codec_error
+    def _decoded_basis(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(error (C, V, 3), decoded basis (C, 3V), its Gram matrix): per unit of each control, its basis
+        displacement minus that displacement encoded into a map and decoded again, and what remains of
+        the basis after the round trip. The codec is linear in the displacement, so any rig mesh's error
+        is the values' blend of these (measured to 1e-9). Computed once, on first use."""
+        if self._decoded is None:
+            n, basis = self.codec.neutral, self.basis.astype(np.float64)
+            err = np.stack([b - (self.codec.decode(self.codec.encode(n + b)) - n) for b in basis])
+            a = (basis - err).reshape(len(self.keys), -1)
+            self._decoded = (err, a, a @ a.T)
+        return self._decoded
 
     def vertices(self, maps: np.ndarray, corrected: bool = True) -> np.ndarray:
         """(N, V, 3) object-space positions decoded from (N, S, S, 3) maps. ``corrected``: plus the codec's
@@ -147,12 +162,9 @@ class CycleganModel:
         if not corrected or not len(raw) or not len(self.basis):
             return raw
         # the values whose *decoded* blend comes nearest (a rig pose's map gives back exactly its values)
-        err = self.codec_error
-        if getattr(self, "_decoded_a", None) is None:
-            self._decoded_a = (self.basis.astype(np.float64) - err).reshape(len(self.keys), -1)
-            self._decoded_gram = self._decoded_a @ self._decoded_a.T
+        err, a, gram = self._decoded_basis()
         d = (raw - self.codec.neutral[None]).reshape(len(raw), -1)
-        v = box_least_squares(self._decoded_gram, d @ self._decoded_a.T, self.ranges[:, 0], self.ranges[:, 1])
+        v = box_least_squares(gram, d @ a.T, self.ranges[:, 0], self.ranges[:, 1])
         return raw + np.einsum("nc,cvj->nvj", v, err)
 
     def project(self, positions: np.ndarray, keep: np.ndarray | None = None) -> np.ndarray:
@@ -178,12 +190,7 @@ class CycleganModel:
 
     def folds(self, values: np.ndarray, reference: np.ndarray) -> np.ndarray:
         """(N,) triangles of the rig mesh at ``values`` whose normal points against the one at ``reference``."""
-        tri = np.asarray(self.codec.mesh.triangle_vertices)
-
-        def normals(v):
-            p = self.reconstruct(v)
-            return np.cross(p[:, tri[:, 1]] - p[:, tri[:, 0]], p[:, tri[:, 2]] - p[:, tri[:, 0]])
-        return ((normals(values) * normals(reference)).sum(2) < 0).sum(1)
+        return flipped(self.codec.mesh.triangle_vertices, self.reconstruct(values), self.reconstruct(reference)).sum(1)
 
     def unfold(self, values: np.ndarray, keep: np.ndarray | None = None, steps: int = 8) -> tuple[np.ndarray, int]:
         """Control values without folded triangles: a frame whose rig mesh turns a triangle over against

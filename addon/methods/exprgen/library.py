@@ -319,8 +319,12 @@ def landmark_array(vertices: dict[str, int]) -> np.ndarray:
     return np.array([vertices.get(n, -1) for n in LANDMARK_NAMES], np.int32)
 
 
+LIP_STILL = 0.3             # moving_lower_lip: an automatic point moving under this share of the best is replaced
+BROW_ON_LID, BROW_STILL = 0.5, 0.15
+
+
 def moving_lower_lip(ids: np.ndarray, region_ids: np.ndarray, positions: np.ndarray, values: np.ndarray,
-                     still: float = 0.3) -> tuple[np.ndarray, str | None]:
+                     still: float = LIP_STILL) -> tuple[np.ndarray, str | None]:
     """Check the automatic ``lip_lower`` by what the controls do: among the front vertices below the nose
     and near the face's mid-line (within 15 % of the mouth's width), the one that some single control
     moves down the most is the lower lip / jaw. When the automatic point moves less than ``still`` of
@@ -355,9 +359,8 @@ def moving_lower_lip(ids: np.ndarray, region_ids: np.ndarray, positions: np.ndar
                  f"{down[best]:.4f}")
 
 
-BROW_ON_LID, BROW_STILL = 0.5, 0.15
 # what the automatic landmarks are checked with: part of a pose library's cache key (other checks: a new key)
-AUTO_CHECKS = f"lower lip still 0.3; brows on lid {BROW_ON_LID}, still {BROW_STILL}"
+AUTO_CHECKS = f"lower lip still {LIP_STILL}; brows on lid {BROW_ON_LID}, still {BROW_STILL}"
 
 
 def check_brows(ids: np.ndarray, region_ids: np.ndarray, positions: np.ndarray, values: np.ndarray,
@@ -411,14 +414,15 @@ def check_brows(ids: np.ndarray, region_ids: np.ndarray, positions: np.ndarray, 
             if cur not in col:
                 continue
             c = col[cur]
-            why = ("sits on the eyelid (the eye's closing control moves it "
-                   f"{blink[c] / max(lid, 1e-12):.0%} as much as the lid)") if blink[c] > on_lid * lid else \
-                  (f"hardly moves with any control ({dz[c]:.4f})") if dz[c] < still * best_any else None
-            if why is None:
+            # a point on the lid is replaced by a brow that moves at all; a still one by one that moves more
+            if blink[c] > on_lid * lid:
+                why, floor = (f"sits on the eyelid (the eye's closing control moves it "
+                              f"{blink[c] / max(lid, 1e-12):.0%} as much as the lid)"), still * best_any
+            elif dz[c] < still * best_any:
+                why, floor = f"hardly moves with any control ({dz[c]:.4f})", dz[c]
+            else:
                 continue
             half = window & (np.abs(p0[:, 0] - x_end) <= np.abs(p0[:, 0] - (x_out if end == "inner" else x_in)))
-            # a still point is replaced by one that moves more; one on the lid by a brow that moves at all
-            floor = dz[c] if blink[c] <= on_lid * lid else still * best_any
             if not half.any() or dz[half].max() <= floor:
                 continue
             best = int(np.flatnonzero(half)[np.argmax(dz[half])])
