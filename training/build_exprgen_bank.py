@@ -214,7 +214,8 @@ def card(bank: dict, command: str, seconds: float, path: Path) -> str:
   index into `class_names` = `addon/tracking/expression.py` EMOTIONS), the identity index
   (`identity`), how the entry was made (`kind`: 0 neutral view, 1 emotion recipe, 2 general
   expression distribution), each identity's neutral features (`neutral_features`) and the per-feature
-  spread used for normalisation (`scale` = 95th percentile of |feature|). {path.stat().st_size / 1e6:.2f} MB.
+  spread (`scale` = 95th percentile of |feature|: a statistic; ExprGen normalises by the reach of the
+  52 coefficients, `features.coefficient_reach`). {path.stat().st_size / 1e6:.2f} MB.
 - **Source / licence:** no real data. The ICT FaceKit face model (USC ICT, MIT licence; see
   `../shared/data/ict_facekit/PROVENANCE.md`) through the project's analytic landmark generator
   (`training/synth_landmarks.py`: the ICT surface at the measured landmark correspondences, posed and

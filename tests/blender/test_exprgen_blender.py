@@ -131,11 +131,13 @@ def test_name_blind_copy_gives_the_same_animation(koala_run, characters, cache, 
     pooled = corr(v1.ravel(), v3.ravel())
     print(f"name-blind (reordered) pooled correlation: {pooled:.3f}")
     moving = [n for i, n in enumerate(names) if v1[:, i].std() > 0.05]
-    # measured: per key 0.62 - 0.99 (mouthOpen 0.98, eyes 0.98 / 0.99, the barely used brow keys lowest)
-    assert len(moving) >= 6
+    # measured: the smiles, mouthOpen and the eye keys move (std 0.10 - 0.23; the brow keys 0.03 or less:
+    # obama's brows move less than the track's jitter); per key 0.87 - 1.0 (mouthOpen 0.998, eyes 0.995 /
+    # 0.998), the barely used brow keys lowest
+    assert len(moving) >= 5
     assert min(per_key[n] for n in moving) > 0.5, per_key
     assert min(per_key[n] for n in ("mouthOpen", "eyeLeftClose", "eyeRightClose")) > 0.9, per_key
-    assert pooled > 0.8                                       # measured 0.91
+    assert pooled > 0.8                                       # measured 0.99
     assert built3.build_report["exprgen"]["controls"][f"koala:{new['mouthOpen']}"].startswith("mouth_opening +")
 
 

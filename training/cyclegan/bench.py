@@ -8,7 +8,9 @@ projection (the keys output). Measured:
   vertices, in its inter-ocular distances) against the human's inner-lip gap (MediaPipe 13 - 14 over
   the outer eye corners 33 - 263, in the image): Pearson r (gate ≥ 0.7 on obama);
 - **eyes** (default hamilton clip): each eyelid's opening on the output mesh against the human's same
-  side and the other side (sides never swapped: the same side must correlate better);
+  side and the other side: follows at r ≥ 0.7 (issue 9's eye gate), sides never swapped (the same side
+  must correlate better); whether the clip blinks at all (an eye below half its median opening) and
+  the same figures on the mouth clip (obama, which blinks) for information;
 - **projection**: the shape-key output's distance to the mesh output per frame, as a fraction of the
   mesh output's displacement norm (gate ≤ 10 %, median);
 - **validity**: per frame the median relative edge-length change of the output mesh against the
@@ -17,7 +19,8 @@ projection (the keys output). Measured:
 - **FER** (with the side by side): FER's class on the actor's frames against renders of the character
   at each method's values, and whether FER reads the character at all;
 - **speed**: generator inference per frame on one onnxruntime thread at the model's size (and at
-  128 px where the network is fully convolutional; gate ≤ 5 ms at 128 px);
+  128 px where the network is fully convolutional; gate ≤ 5 ms at 128 px), and as a ratio to the
+  tracking of the mouth clip timed in the same run;
 - **side by side** (with bpy, unless ``--no-compare``): the same signals on the mesh the ``arkit`` and
   ``exprgen`` methods make on the same character from the same tracks (their key values through the
   character's linear shape-key basis, the shared default filter on), beside cyclegan's.
@@ -94,9 +97,21 @@ def timing(model: CycleganModel, size: int, runs: int = 60) -> float:
     return 1000 * float(np.median(t))
 
 
+def has_blinks(opening: np.ndarray) -> bool:
+    """Whether an eyelid-opening series blinks: drops below half its median (exprgen bench's rule)."""
+    o = np.asarray(opening, np.float64)
+    o = o[np.isfinite(o)]
+    return bool(len(o) and o.min() < 0.5 * np.median(o))
+
+
+EYE_R = 0.7      # "follows": the eye gate of issue 9 (r >= 0.7 where the clip blinks), used here the same way
+
+
 def run_clip(model: CycleganModel, video: Path) -> dict:
     from mimic.addon import track_video
+    t0 = time.perf_counter()
     tracks = track_video(video)
+    track_ms = (time.perf_counter() - t0) / max(tracks.frame_count, 1) * 1000
     track = tracks.face_track(None)
     frames, crops = C.track_crops(tracks, track, model.crop_size)
     ok = np.isfinite(track.landmarks).all((1, 2))
@@ -115,6 +130,7 @@ def run_clip(model: CycleganModel, video: Path) -> dict:
             "reference": "the nearest pose-library mesh" if has_library else
             "the shape-key projection (the model keeps no pose library)",
             "values": values, "tracks": tracks, "track": track, "frames_index": np.asarray(frames),
+            "tracking_ms_per_frame": track_ms,
             "path": str(video)}
 
 
@@ -205,16 +221,19 @@ def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, other
              f"| mouth opening vs the human's inner-lip gap, {mouth['video']} ({mouth['frames']} frames), mesh | "
              f"r = {r_mesh:.2f} | ≥ 0.7 {'met' if r_mesh >= 0.7 else 'not met'} |",
              f"| the same, shape-key output | r = {r_keys:.2f} | |"]
-    if eyes is not None:
-        both = pearson(eyes["human"]["eye_left"], eyes["human"]["eye_right"])
-        lines.append(f"| the human's own left vs right eyelid opening, {eyes['video']} | r = {both:.2f} | "
-                     "(near 1: the eyes move together and 'same side higher' cannot tell the sides apart) |")
+    for clip in [c for c in (eyes, mouth) if c is not None]:
+        both = pearson(clip["human"]["eye_left"], clip["human"]["eye_right"])
+        blinks = [side for side in ("left", "right") if has_blinks(clip["human"][f"eye_{side}"])]
+        lines.append(f"| the human's own left vs right eyelid opening, {clip['video']} | r = {both:.2f}; blinks "
+                     f"(an eye below half its median opening): {' and '.join(blinks) or 'none'} | (near 1: the eyes "
+                     "move together and 'same side higher' cannot tell the sides apart) |")
         for side, other in (("left", "right"), ("right", "left")):
-            same = pearson(eyes["mesh"][f"eye_{side}"], eyes["human"][f"eye_{side}"])
-            cross = pearson(eyes["mesh"][f"eye_{side}"], eyes["human"][f"eye_{other}"])
-            lines.append(f"| {side} eyelid opening vs the human's {side} / {other}, {eyes['video']} | "
-                         f"r = {same:.2f} / {cross:.2f} | follows; same side higher: "
-                         f"{'yes' if same > cross else 'no'} |")
+            same = pearson(clip["mesh"][f"eye_{side}"], clip["human"][f"eye_{side}"])
+            cross = pearson(clip["mesh"][f"eye_{side}"], clip["human"][f"eye_{other}"])
+            gate = (f"follows (r ≥ {EYE_R}): {'met' if same >= EYE_R else 'not met'}; same side higher: "
+                    f"{'yes' if same > cross else 'no'}") if clip is eyes else "(the clip with blinks; not a gate)"
+            lines.append(f"| {side} eyelid opening vs the human's {side} / {other}, {clip['video']} | "
+                         f"r = {same:.2f} / {cross:.2f} | {gate} |")
     for clip in [mouth] + ([eyes] if eyes is not None else []):
         lines.append(f"| shape-key output vs mesh output, {clip['video']} (median per frame, of the displacement) | "
                      f"{100 * clip['projection_median']:.1f} % | ≤ 10 % "
@@ -224,8 +243,10 @@ def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, other
                      f"pose: {clip['unfolded']}; flipped after it: {clip['flipped']} triangle-frames in "
                      f"{clip.get('flipped_frames', '?')} of {clip['frames']} frames | ≤ 5 %, none "
                      f"{'met' if clip['edge_median'] <= 0.05 and clip['flipped'] == 0 else 'not met'} |")
+    track_ms = mouth["tracking_ms_per_frame"]
     for size, v in ms.items():
-        lines.append(f"| generator, one onnxruntime thread, {size} px maps ({model.crop_size} px crops) | {v:.2f} ms / frame | "
+        lines.append(f"| generator, one onnxruntime thread, {size} px maps ({model.crop_size} px crops) | {v:.2f} ms / frame "
+                     f"({v / track_ms:.3f} × tracking {mouth['video']} in this run, {track_ms:.1f} ms / frame) | "
                      f"{'≤ 5 ms ' + ('met' if v <= 5 else 'not met') if size == 128 else ''} |")
     if others:
         lines += ["", f"Side by side on `{model.character}`, the same tracks and signals (arkit: the name-matched "

@@ -17,7 +17,8 @@ Unpaired translation as in Zhu et al. 2017 (CycleGAN), on 64-128 px images:
 - a **landmark loss** in the forward cycle: the character's mouth opening, eyelid openings and lip
   corner heights measured at its landmark vertices on G_A→B(a) against the human's on crop a, the
   human's measured in ICT units (``crops.ict_spans``) and put on the character's own range
-  (``--landmark``, 30; the mouth counts ``--mouth-weight`` 3 times an eyelid or a lip corner);
+  (``--landmark``, 30; the mouth counts ``--mouth-weight`` 3 times a lip corner, each eyelid
+  ``--eye-weight`` 1 times);
 - G_A→B (``--generator basis``, the default) predicts one value per control within its slider range
   and decodes them linearly, inside the network, to the blend of the controls' own position maps
   (``nets.BasisGenerator``): its output is a position map the rig can make (the shape-key projection
@@ -199,6 +200,8 @@ def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 def settings_key(args) -> str:
     keep = {k: getattr(args, k) for k in ("ngf", "blocks", "ndf", "batch", "cycle", "identity", "landmark",
                                           "critic", "seed", "lr", "mouth_weight")}
+    if getattr(args, "eye_weight", 1.0) != 1.0:        # older checkpoints (no eye weight) stay valid
+        keep["eye_weight"] = args.eye_weight
     keep["masked"] = 1
     keep["generator"] = getattr(args, "generator", "resnet")
     if getattr(args, "cycle_a", None) is not None:
@@ -235,7 +238,8 @@ class Trainer:
         t = np.where(h > 0, h * self.c_pos / np.maximum(i_pos, 1e-9), h * self.c_neg / np.minimum(i_neg, -1e-9))
         self.targets = torch.from_numpy(np.clip(t, self.c_neg, self.c_pos).astype(np.float32))
         span = self.c_pos - self.c_neg
-        emphasis = np.array([args.mouth_weight if n == "mouth_opening" else 1.0 for n in C.SIGNALS])
+        emphasis = np.array([args.mouth_weight if n == "mouth_opening" else
+                             args.eye_weight if n.startswith("eyelid_") else 1.0 for n in C.SIGNALS])
         self.sig_weight = torch.from_numpy(np.where(self.char.usable & (span > 1e-4),
                                                     emphasis / np.maximum(span, 1e-4), 0.0).astype(np.float32))
         crit = torch.cat([self.char.critic_input(self.b[i:i + 256]) for i in range(0, len(self.b), 256)])
@@ -505,7 +509,7 @@ class Trainer:
                 "map_size": int(s), "crop_size": int(self.crops.shape[1]), "map_scale": self.map_scale,
                 "values": str(d["values"]), "generator_sha256": M.sha256(path), "opset": 17,
                 "settings": {**{k: getattr(self.args, k) for k in ("generator", "enc_nf", "ngf", "blocks", "ndf", "batch", "cycle", "identity",
-                                                                "landmark", "critic", "mouth_weight", "lr", "seed", "minutes")},
+                                                                "landmark", "critic", "mouth_weight", "eye_weight", "lr", "seed", "minutes")},
                              "cycle_a": self.cycle_a},
                 "training": {"steps": self.step, "epochs": self.epoch, "steps_this_run": steps_this_run,
                              "minutes": round(self.seconds / 60, 2), "seconds_this_run": round(seconds, 1),
@@ -562,7 +566,8 @@ def model_card(meta: dict, history: list) -> str:
          "poses move") +
         f", PatchGAN discriminators (ndf {s['ndf']}), a vertex critic on 256 decoded vertices; "
         f"LSGAN, cycle ×{s['cycle']}" + (f" (the A→B→A cycle {s['cycle_a']:g} of it)" if s.get("cycle_a") is not None else "") +
-        f", identity ×{s['identity']}, landmark ×{s['landmark']} (mouth ×{s['mouth_weight']}), "
+        f", identity ×{s['identity']}, landmark ×{s['landmark']} (mouth ×{s['mouth_weight']}, eyelids "
+        f"×{s.get('eye_weight', 1.0)}), "
         f"3D critic ×{s['critic']}; "
         f"Adam {s['lr']}, batch {s['batch']}, seed {s['seed']}. {t['steps']} steps, {t['epochs']} epochs, "
         f"{t['minutes']} min in all. Exported at opset {meta['opset']}; sha256 `{meta['generator_sha256']}`.",
@@ -602,7 +607,9 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--landmark", type=float, default=30.0)
     p.add_argument("--critic", type=float, default=1.0)
     p.add_argument("--mouth-weight", type=float, default=3.0, help="the mouth opening's weight in the landmark "
-                   "loss, against 1 for each eyelid and lip corner (lip sync first)")
+                   "loss, against 1 for each lip corner (lip sync first)")
+    p.add_argument("--eye-weight", type=float, default=1.0, help="each eyelid opening's weight in the landmark "
+                   "loss, against 1 for each lip corner")
     p.add_argument("--lr", type=float, default=2e-4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--threads", type=int, default=1)

@@ -293,6 +293,14 @@ def coefficient_features(coefficients, points=None) -> np.ndarray:
     return relative(geometric_features(pts), geometric_features(p0[None])[0])
 
 
+def coefficient_reach(points=None, floor: float = 1e-6) -> np.ndarray:
+    """(F,) the human side's reach: per feature the largest |change| one of the 52 coefficients makes
+    at full on ICT's average face (``coefficient_features`` of the identity matrix). The character
+    side's counterpart is ``learn.single_reach`` over its single-control poses."""
+    f = np.abs(coefficient_features(np.eye(52), points)).max(0)
+    return np.maximum(np.nan_to_num(f, nan=floor), floor).astype(np.float32)
+
+
 # -- character side ----------------------------------------------------------------------------
 def character_points(positions) -> np.ndarray:
     """(P, 20, 3) Blender positions (Z up, the face looking along -Y, +X = the character's left) ->

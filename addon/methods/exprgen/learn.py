@@ -2,8 +2,9 @@
 
 - ``retrieve``: the thesis's retrieval step: each human bank entry gets the character library pose
   of the same perceptual class (all poses where the class has none) nearest in *normalised*
-  geometric feature space (each side divided by its own per-feature spread, ``feature_scale``, so a
-  character's full mouth opening meets a human's full opening whatever their proportions).
+  geometric feature space (each side divided by its own per-feature *reach*, ``single_reach``: how
+  far single controls move it, so a character's full mouth opening meets a human's full opening
+  whatever their proportions).
 - ``character_classes``: the character-side critic: each library pose is labelled with the class of
   the nearest class centroid of the human bank in normalised feature space (self-labelled from
   geometry; a FER network fails on stylised faces).
@@ -38,6 +39,24 @@ def feature_scale(features, q: float = 95.0, floor: float = 1e-6) -> np.ndarray:
     f = np.abs(np.asarray(features, np.float64))
     s = np.nanpercentile(f, q, axis=0) if np.isfinite(f).any() else np.ones(f.shape[1])
     return np.maximum(np.nan_to_num(s, nan=1.0), floor).astype(np.float32)
+
+
+def single_reach(features, values, floor: float = 1e-6) -> np.ndarray:
+    """(F,) how far single controls move each feature: the largest |feature| over the poses that differ
+    from the neutral pose 0 in one control only (``values``: (P, C) the poses' control values;
+    ``features``: (P, F) relative to pose 0; NaN ignored). Both sides of the match are divided by
+    their reach (the human's: each of the 52 coefficients alone on ICT's average face,
+    ``features.coefficient_reach``), so a character's strongest single mouth opener at full meets
+    a human's full jaw opening, whatever the poses' mixture statistics. ``feature_scale`` (a
+    percentile over all poses) is used when the library has no single-control pose."""
+    from .library import single_control_rows  # noqa: PLC0415
+    rows = sorted({r for rs in single_control_rows(np.asarray(values)).values() for r in rs})
+    f = np.asarray(features, np.float64)
+    if not rows:
+        return feature_scale(f, floor=floor)
+    with np.errstate(all="ignore"):
+        s = np.nanmax(np.abs(f[rows]), 0) if np.isfinite(f[rows]).any() else np.ones(f.shape[1])
+    return np.maximum(np.nan_to_num(s, nan=floor), floor).astype(np.float32)
 
 
 def _normalised(features, scale) -> np.ndarray:
@@ -82,9 +101,13 @@ def retrieve(human_feats, human_classes, lib_feats, lib_classes, scale_h, scale_
     return (out, dist) if return_distance else out
 
 
-def class_centroids(bank: Mapping, n_classes: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """(centroids (K, F) of the bank's normalised features per class, present (K,) bool)."""
-    f = _normalised(bank["features"], bank["scale"] if "scale" in bank else feature_scale(bank["features"]))
+def class_centroids(bank: Mapping, n_classes: int | None = None, scale=None) -> tuple[np.ndarray, np.ndarray]:
+    """(centroids (K, F) of the bank's features divided by ``scale`` per class, present (K,) bool);
+    ``scale`` defaults to the human reach (``features.coefficient_reach``)."""
+    if scale is None:
+        from .features import coefficient_reach  # noqa: PLC0415
+        scale = coefficient_reach()
+    f = _normalised(bank["features"], scale)
     cls = np.asarray(bank["classes"]).astype(np.int64)
     k = n_classes or (len(bank["class_names"]) if "class_names" in bank else int(cls.max()) + 1)
     cent = np.zeros((k, f.shape[1]))
@@ -96,12 +119,13 @@ def class_centroids(bank: Mapping, n_classes: int | None = None) -> tuple[np.nda
     return cent, present
 
 
-def character_classes(lib_feats_normalised, bank: Mapping, mask=None) -> np.ndarray:
+def character_classes(lib_feats_normalised, bank: Mapping, mask=None, scale=None) -> np.ndarray:
     """(P,) int8 class of each library pose (features relative to the character's neutral, already
-    divided by the character's ``feature_scale``): the class of the nearest class centroid of the
-    human bank's normalised features (``bank``: ``features``, ``classes``, ``scale``, ``class_names``).
-    ``mask`` ((F,) bool): compare on those features only (a face without a mouth: not on the mouth's)."""
-    cent, present = class_centroids(bank)
+    divided by the character's reach, ``single_reach``): the class of the nearest class centroid of the
+    human bank's features divided by the human reach (``bank``: ``features``, ``classes``, ``class_names``).
+    ``mask`` ((F,) bool): compare on those features only (a face without a mouth: not on the mouth's).
+    ``scale``: the bank side's normalisation (default: the human reach)."""
+    cent, present = class_centroids(bank, scale=scale)
     x = _normalised(lib_feats_normalised, 1.0)
     if mask is not None:
         m = np.asarray(mask, bool)
@@ -320,5 +344,5 @@ class LinearRegressor:
         return obj
 
 
-__all__ = ["load_bank", "feature_scale", "retrieve", "class_centroids", "character_classes",
+__all__ = ["load_bank", "feature_scale", "single_reach", "retrieve", "class_centroids", "character_classes",
            "MLPRegressor", "CMLP", "cmlp_hidden", "LinearRegressor"]

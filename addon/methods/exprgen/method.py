@@ -236,7 +236,8 @@ class CmlpMethod(Method):
         bank = _bank()
         space = M.character_space(library, controls, bank)
         log = (lambda m: progress.message(m)) if progress is not None and hasattr(progress, "message") else None
-        model = M.train_cmlp(primary.model.space, space, bank, log=log)
+        model = M.train_cmlp(primary.model.space, space, bank, log=log, primary_model=primary.model,
+                             fit_geometry=float(primary.settings_["fit_geometry"]))
         report = {"cmlp": {"primary": primary.character.name, **model.metrics,
                            "controls": space.control_summary()}, **landmark_report(library)}
         return cls(character, settings, model, primary, controls, report)

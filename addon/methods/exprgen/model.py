@@ -3,11 +3,13 @@
 Training (numpy only, seconds to a minute; runs inside Blender, which ships no torch):
 
 1. **Character side**: the library's landmark vertices → ``features.geometric_features`` relative
-   to the neutral pose (pose 0), divided by the character's own per-feature spread; each pose
-   labelled with a perceptual class by the geometry critic (``learn.character_classes``). Features
-   the character cannot express (spread under ``EXPRESSIBLE`` inter-ocular distances: a koala's
-   nostrils) get weight 0. A linear forward model ``features ≈ u @ J`` (``u``: each control's
-   offset from neutral as a fraction of its range) is fitted on the whole library.
+   to the neutral pose (pose 0), divided by the character's own per-feature reach (how far its
+   single controls move each feature, ``learn.single_reach``; the human side is divided by the
+   52 coefficients' reach on ICT's average face); each pose labelled with a perceptual class by the
+   geometry critic (``learn.character_classes``). Features the character cannot express (reach
+   under ``EXPRESSIBLE`` inter-ocular distances: a koala's nostrils) get weight 0. A linear forward
+   model ``features ≈ u @ J`` (``u``: each control's offset from neutral as a fraction of its range)
+   is fitted on the whole library.
 2. **Retrieval** (the thesis's): every human bank entry gets the library pose of the same class
    nearest in normalised geometric space (``learn.retrieve``), then a **refinement** (ours): a few
    projected-gradient steps on the linear model from that pose, within the controls' ranges and
@@ -33,7 +35,7 @@ from . import learn
 from .library import write_npz
 
 FORMAT = "mimic-exprgen-model"
-VERSION = 1
+VERSION = 2               # 2: features normalised by their reach (single controls), not a percentile
 EXPRESSIBLE = 0.01        # inter-ocular distances: a feature the character moves less than this is ignored
 CMLP_FORMAT = "mimic-cmlp-model"
 
@@ -91,7 +93,7 @@ class CharacterSpace:
     neutral: np.ndarray           # (C,) control values of the neutral pose
     u: np.ndarray                 # (P, C) library poses in unit values
     feats: np.ndarray             # (P, F) relative features
-    scale: np.ndarray             # (F,) per-feature spread
+    scale: np.ndarray             # (F,) per-feature reach (``learn.single_reach``)
     weight: np.ndarray            # (F,) 1 for features the character expresses, 0 for the rest
     classes: np.ndarray           # (P,) perceptual class per pose (geometry critic)
     jac: np.ndarray               # (C, F) linear forward model in normalised features
@@ -147,7 +149,7 @@ def character_space(library, controls, bank: dict) -> CharacterSpace:
     if ok.sum() < 2:
         raise InputError("the pose library has no measurable poses (landmark vertices missing)")
     scale = np.ones(feats.shape[1], np.float32)      # unmeasurable features: 1 (weight 0 below)
-    scale[usable] = learn.feature_scale(feats[ok][:, usable])
+    scale[usable] = learn.single_reach(feats[ok][:, usable], values[ok])
     weight = (np.clip((scale - EXPRESSIBLE) / EXPRESSIBLE, 0.0, 1.0) * F.FEATURE_WEIGHT * usable).astype(np.float32)
     if weight.sum() == 0:
         raise InputError("no control moves the face's landmark points: controls that do not move the face "
@@ -235,14 +237,14 @@ def _read_npz(path, fmt: str) -> tuple[dict, dict]:
 
 
 def bank_inputs(bank: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """(features (N, F), coefficients (N, 52), classes (N,), scale (F,)) of the human bank."""
+    """(features (N, F), coefficients (N, 52), classes (N,), reach (F,)) of the human bank (the reach:
+    ``features.coefficient_reach``, the human side's normalisation)."""
     feats = np.asarray(bank["features"], np.float32)
     names = [str(n) for n in bank.get("feature_names", F.FEATURE_NAMES)]
     if tuple(names) != F.FEATURE_NAMES:
         raise InputError("the human bank was built with other features: rebuild it "
                          "(python training/build_exprgen_bank.py)")
-    scale = np.asarray(bank["scale"], np.float32) if "scale" in bank else learn.feature_scale(feats)
-    return feats, np.asarray(bank["coefficients"], np.float32), np.asarray(bank["classes"]), scale
+    return feats, np.asarray(bank["coefficients"], np.float32), np.asarray(bank["classes"]), F.coefficient_reach()
 
 
 def model_key(space: CharacterSpace, bank: dict, settings: dict) -> str:
@@ -258,14 +260,23 @@ def inert_controls(space: CharacterSpace) -> np.ndarray:
     return np.abs(space.jac * space.weight).max(1) <= 0.05
 
 
+def bank_targets(space: CharacterSpace, bank: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The character's pose for each human bank expression: the library pose of the same class nearest
+    in normalised geometry (the thesis's retrieval), refined on the forward model; inert controls at
+    neutral. ((N, C) unit values, (N,) retrieved pose index, (N,) retrieval distance)."""
+    hf, _, hcls, scale_h = bank_inputs(bank)
+    hn = np.nan_to_num(hf / scale_h) * space.weight
+    idx, dist = learn.retrieve(hn, hcls, space.normalised, space.classes, 1.0, 1.0, return_distance=True)
+    target = refine(hn, space.u[idx], space.jac, space.weight, space.ulo, space.uhi)
+    target[:, inert_controls(space)] = 0.0
+    return target, idx, dist
+
+
 def train(space: CharacterSpace, bank: dict, settings: dict, log=None) -> ExprgenModel:
     """Retrieval + refinement on the human bank, then the MLP (``settings``: the method's options)."""
     hf, hc, hcls, scale_h = bank_inputs(bank)
     hn = np.nan_to_num(hf / scale_h) * space.weight
-    idx, dist = learn.retrieve(hn, hcls, space.normalised, space.classes, 1.0, 1.0, return_distance=True)
-    start = space.u[idx]
-    target = refine(hn, start, space.jac, space.weight, space.ulo, space.uhi)
-    target[:, inert_controls(space)] = 0.0
+    target, idx, dist = bank_targets(space, bank)
     use_c = bool(settings.get("use_coefficients", True))
     model = ExprgenModel(space, scale_h, use_c, learn.MLPRegressor(hidden=int(settings.get("hidden", 64)),
                                                                    epochs=300, patience=25, seed=0))
@@ -312,19 +323,34 @@ class CmlpModel:
         return _atomic_npz(path, meta, **self.net.to_dict("net_"))
 
 
-def cmlp_pairs(primary: CharacterSpace, secondary: CharacterSpace, bank: dict) -> tuple[np.ndarray, np.ndarray]:
+def cmlp_pairs(primary: CharacterSpace, secondary: CharacterSpace, bank: dict,
+               primary_bank_poses: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """(primary, secondary) unit-value pairs matched by geometric distance within the same class:
-    each primary library pose → the nearest secondary pose of its class (refined), and the reverse."""
+    each primary library pose → the nearest secondary pose of its class (refined), and the reverse.
+    ``primary_bank_poses`` ((N, C) unit values: the primary's ExprGen answer for each human bank
+    expression, what a C-MLP is fed at run time): each paired with the secondary's pose for that same
+    expression (``bank_targets``: same class, nearest geometry, refined)."""
     pn, sn = primary.normalised * secondary.weight, secondary.normalised * primary.weight
     i = learn.retrieve(pn, primary.classes, sn, secondary.classes, 1.0, 1.0)
     us = refine(pn, secondary.u[i], secondary.jac, secondary.weight * primary.weight, secondary.ulo, secondary.uhi)
     j = learn.retrieve(sn, secondary.classes, pn, primary.classes, 1.0, 1.0)
     up = refine(sn, primary.u[j], primary.jac, primary.weight * secondary.weight, primary.ulo, primary.uhi)
-    return np.concatenate([primary.u, up]), np.concatenate([us, secondary.u])
+    a, b = [primary.u, up], [us, secondary.u]
+    if primary_bank_poses is not None:
+        a.append(np.clip(np.nan_to_num(np.asarray(primary_bank_poses, np.float32)), primary.ulo, primary.uhi))
+        b.append(bank_targets(secondary, bank)[0])
+    return np.concatenate(a), np.concatenate(b)
 
 
-def train_cmlp(primary: CharacterSpace, secondary: CharacterSpace, bank: dict, log=None) -> CmlpModel:
-    a, b = cmlp_pairs(primary, secondary, bank)
+def train_cmlp(primary: CharacterSpace, secondary: CharacterSpace, bank: dict, log=None,
+               primary_model: "ExprgenModel | None" = None, fit_geometry: float = 0.0) -> CmlpModel:
+    """The C-MLP on ``cmlp_pairs``; with ``primary_model`` (the primary's ExprGen) also on the poses it
+    gives for the human bank at ``fit_geometry`` (what the network is fed at run time)."""
+    poses = None
+    if primary_model is not None:
+        hf, hc, _, _ = bank_inputs(bank)
+        poses = primary_model.predict_units(hf, hc if primary_model.use_coefficients else None, fit_geometry)
+    a, b = cmlp_pairs(primary, secondary, bank, poses)
     a[:, inert_controls(primary)], b[:, inert_controls(secondary)] = 0.0, 0.0   # as the primary drives them
     net = learn.CMLP(a.shape[1], b.shape[1], seed=0)
     net.fit(a, b)

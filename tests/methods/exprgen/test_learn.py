@@ -102,7 +102,7 @@ def test_character_classes_by_nearest_bank_centroid():
     bank = {"features": np.array([[0.0, 0.0], [0.1, 0.0], [2.0, 0.0], [2.2, 0.0], [0.0, -2.0]]),
             "classes": np.array([6, 6, 3, 3, 4]), "scale": np.array([2.0, 2.0]), "class_names": np.array(EMOTIONS)}
     poses = np.array([[0.9, 0.1], [0.05, 0.0], [0.0, -0.8]])      # already normalised by the character's spread
-    assert L.character_classes(poses, bank).tolist() == [3, 6, 4]
+    assert L.character_classes(poses, bank, scale=bank["scale"]).tolist() == [3, 6, 4]
 
 
 @pytest.fixture(scope="module")
@@ -147,7 +147,8 @@ def test_bank_features_predict_coefficients_and_classes(bank):
     m = L.MLPRegressor(hidden=32, seed=0).fit(bank["features"][~test], y[~test])
     err = ((m.predict(bank["features"][test]) - y[test]) ** 2).mean(0)
     assert (err < 0.3 * y[test].var(0)).all(), err
-    cls = L.character_classes(bank["features"][test] / bank["scale"], bank)
+    from mimic.addon.methods.exprgen.features import coefficient_reach   # noqa: PLC0415
+    cls = L.character_classes(bank["features"][test] / coefficient_reach(), bank)
     assert (cls == bank["classes"][test]).mean() > 0.6
 
 

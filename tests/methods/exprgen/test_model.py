@@ -86,8 +86,9 @@ def synth(bank):
 
 
 def human(bank, **features):
-    """(1, F) human features relative to neutral: ``name=k`` sets k × the bank's spread of that feature."""
-    scale = np.asarray(bank["scale"], np.float32)
+    """(1, F) human features relative to neutral: ``name=k`` sets k × the human reach of that feature
+    (``features.coefficient_reach``: 1 = the farthest one coefficient moves it)."""
+    scale = F.coefficient_reach()
     row = np.zeros((1, len(F.FEATURE_NAMES)), np.float32)
     for name, k in features.items():
         row[0, F.F_INDEX[name]] = k * scale[F.F_INDEX[name]]
@@ -133,7 +134,7 @@ def test_human_features_drive_the_right_control_on_the_right_side(synth, bank):
     v = model.predict(rows, None)
     assert v.shape == (7, 4) and np.all((v >= 0) & (v <= 1))
     m, e, b, n = (col(k) for k in ORDER)
-    # measured: neutral <= 0.012; lips 0.49; jaw 0.96; left eye 0.94; right brow 0.95; off-target <= 0.017
+    # measured: neutral <= 0.03; lips 0.95; jaw 0.97; left eye 0.93; right brow 0.97; off-target <= 0.036
     assert v[0].max() < 0.1, v[0]                                    # neutral stays near neutral
     assert v[1, m] > 0.3 and max(v[1, e], v[1, b]) < 0.1, v[1]
     assert v[2, m] > 0.7 and max(v[2, e], v[2, b]) < 0.1, v[2]
@@ -201,12 +202,16 @@ def test_model_key_follows_the_library_and_the_settings(synth, bank):
     assert k4 == M.model_key(M.character_space(l6, c6, bank), bank, SETTINGS)
 
 
-def test_cmlp_maps_to_the_same_expression_in_mirrored_control_order(synth, bank):
-    _controls, _library, space_a, _model = synth
+@pytest.mark.parametrize("with_bank_poses", [False, True], ids=["library-pairs", "plus-primary-bank-poses"])
+def test_cmlp_maps_to_the_same_expression_in_mirrored_control_order(synth, bank, with_bank_poses):
+    _controls, _library, space_a, model = synth
     cb, lb = make_library(names=MIRRORED, obj="other", scale=0.6, gain=1.3)
     space_b = M.character_space(lb, cb, bank)
-    cm = M.train_cmlp(space_a, space_b, bank)
-    assert cm.net.hidden == learn.cmlp_hidden(4, 4) and cm.metrics["pairs"] == len(space_a.u) + len(space_b.u)
+    # with the primary's model: also the poses it gives for each bank expression, paired with the
+    # secondary's pose for that expression (what the network is fed at run time)
+    cm = M.train_cmlp(space_a, space_b, bank, primary_model=model if with_bank_poses else None, fit_geometry=30.0)
+    pairs = len(space_a.u) + len(space_b.u) + (len(bank["features"]) if with_bank_poses else 0)
+    assert cm.net.hidden == learn.cmlp_hidden(4, 4) and cm.metrics["pairs"] == pairs
     u = np.zeros((4, 4), np.float32)
     for i, name in enumerate(("mouthOpen", "eyeCloseL", "browUpR")):
         u[i + 1, col(name)] = 1.0
