@@ -18,7 +18,8 @@ Unpaired translation as in Zhu et al. 2017 (CycleGAN), on 64-128 px images:
   corner heights measured at its landmark vertices on G_A→B(a) against the human's on crop a, the
   human's measured in ICT units (``crops.ict_spans``) and put on the character's own range
   (``--landmark``, 30; the mouth counts ``--mouth-weight`` 3 times a lip corner, each eyelid
-  ``--eye-weight`` 1 times);
+  ``--eye-weight`` 3 times: at 1 the eyes followed the hamilton clip at r 0.62 / 0.75, at 3 at
+  0.85 / 0.81, the same 3260 steps, mouth 0.93 / 0.92);
 - G_A→B (``--generator basis``, the default) predicts one value per control within its slider range
   and decodes them linearly, inside the network, to the blend of the controls' own position maps
   (``nets.BasisGenerator``): its output is a position map the rig can make (the shape-key projection
@@ -200,7 +201,7 @@ def augment(x: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
 def settings_key(args) -> str:
     keep = {k: getattr(args, k) for k in ("ngf", "blocks", "ndf", "batch", "cycle", "identity", "landmark",
                                           "critic", "seed", "lr", "mouth_weight")}
-    if getattr(args, "eye_weight", 1.0) != 1.0:        # older checkpoints (no eye weight) stay valid
+    if getattr(args, "eye_weight", 1.0) != 1.0:        # a checkpoint from before the option had 1
         keep["eye_weight"] = args.eye_weight
     keep["masked"] = 1
     keep["generator"] = getattr(args, "generator", "resnet")
@@ -608,7 +609,7 @@ def parse(argv=None) -> argparse.Namespace:
     p.add_argument("--critic", type=float, default=1.0)
     p.add_argument("--mouth-weight", type=float, default=3.0, help="the mouth opening's weight in the landmark "
                    "loss, against 1 for each lip corner (lip sync first)")
-    p.add_argument("--eye-weight", type=float, default=1.0, help="each eyelid opening's weight in the landmark "
+    p.add_argument("--eye-weight", type=float, default=3.0, help="each eyelid opening's weight in the landmark "
                    "loss, against 1 for each lip corner")
     p.add_argument("--lr", type=float, default=2e-4)
     p.add_argument("--seed", type=int, default=0)

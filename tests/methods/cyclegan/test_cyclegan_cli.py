@@ -47,12 +47,15 @@ def test_train_writes_an_onnx_model_card_previews_and_a_checkpoint(trained):
     assert "landmark" in proc.stderr and "D_3D" in proc.stderr          # the progress line with its losses
     meta = json.loads((out / "cyclegan.json").read_text())
     assert meta["training"]["steps"] == 12 and meta["map_size"] == 64
+    # the landmark loss's weights as trained (the eyelids count 3 lip corners by default) are on record
+    assert meta["settings"]["mouth_weight"] == 3.0 and meta["settings"]["eye_weight"] == 3.0
     assert max(o.version for o in onnx.load(str(out / "generator.onnx")).opset_import if o.domain in ("", "ai.onnx")) <= 17
     sess = ort.InferenceSession(str(out / "generator.onnx"), providers=["CPUExecutionProvider"])
     y = sess.run(None, {"crop": np.zeros((2, 3, 64, 64), np.float32)})[0]
     assert y.shape == (2, 3, 64, 64)
     card = (out / "model_card.md").read_text()
     assert "Source data" in card and "Licence" in card and "Metrics" in card
+    assert "(mouth ×3.0, eyelids ×3.0)" in card
     assert "trained 12 steps" in proc.stdout
 
 
