@@ -356,6 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     cgb.add_argument("--no-compare", action="store_true", help="skip the side-by-side with arkit and exprgen (bpy)")
     cgb.add_argument("--cache", default=None, metavar="DIR", help="cache folder for exprgen's pose library and model "
                      "in the side-by-side (default .cache/cyclegan)")
+    cgb.add_argument("--section", default="cyclegan", metavar="NAME", help="the section of --write to (re)write "
+                     "(default cyclegan; e.g. cyclegan-valid for a second character's model)")
     pmb = _bench(sub, "bench-posmap", "position-map round trip on every shared character (issue 10; "
                                       "docs/benchmarks.md)",
                  "Every shared character's mesh -> UV position map -> mesh: the round-trip error over the neutral and "

@@ -25,7 +25,8 @@ projection (the keys output). Measured:
   ``exprgen`` methods make on the same character from the same tracks (their key values through the
   character's linear shape-key basis, the shared default filter on), beside cyclegan's.
 
-Writes the section ``cyclegan`` of docs/benchmarks.md (``--write``).
+Writes the section ``cyclegan`` of docs/benchmarks.md (``--write``; ``--section NAME`` another one, e.g.
+for a second character's model).
 """
 from __future__ import annotations
 
@@ -208,11 +209,14 @@ def fer_agreement(model: CycleganModel, clip: dict, values: dict) -> dict:
     return out
 
 
-def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, others: dict | None = None) -> str:
+def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, others: dict | None = None,
+           tag: str = "cyclegan") -> str:
     r_mesh = pearson(mouth["mesh"]["mouth"], mouth["human"]["mouth"])
     r_keys = pearson(mouth["keys"]["mouth"], mouth["human"]["mouth"])
     t = model.meta.get("training", {})
-    lines = ["<!-- cyclegan -->", "## CycleGAN method (issue 10)", "",
+    title = "## CycleGAN method (issue 10)" if tag == "cyclegan" else \
+        f"## CycleGAN method on `{model.character}` (issue 10)"
+    lines = [f"<!-- {tag} -->", title, "",
              f"`python cli.py bench-cyclegan --model DIR` on the model of `{model.character}` in "
              f"`{Path(model.folder).name}` ({model.size} px maps; trained {t.get('steps')} steps, "
              f"{t.get('minutes')} min on {t.get('threads')} thread(s), on {', '.join(Path(v).name for v in model.meta.get('videos', []))}). "
@@ -307,7 +311,7 @@ def report(model: CycleganModel, mouth: dict, eyes: dict | None, ms: dict, other
               "mesh's. The mesh output is decoded with the codec's own round-trip error "
               "removed at that nearest rig mesh (`CycleganModel.vertices`): with the basis generator, whose maps "
               "are blends of the controls' own maps, mesh and shape keys are then the same mesh; the mesh cache "
-              "differs where a generator leaves the rig's span (the ResNet generator).", "<!-- /cyclegan -->", ""]
+              "differs where a generator leaves the rig's span (the ResNet generator).", f"<!-- /{tag} -->", ""]
     return "\n".join(lines)
 
 
@@ -331,7 +335,8 @@ def main(args) -> int:
                                  Path(getattr(args, "cache", None) or ROOT / ".cache" / "cyclegan"))
         except (ImportError, FileNotFoundError) as exc:
             print(f"note: no side-by-side with arkit / exprgen ({exc})", file=sys.stderr)
-    section = report(model, mouth, eyes, ms, others)
+    tag = getattr(args, "section", None) or "cyclegan"
+    section = report(model, mouth, eyes, ms, others, tag=tag)
     print(section)
     card = Path(model.folder) / "model_card.md"
     if card.is_file():             # the model card carries its own benchmark figures
@@ -339,6 +344,6 @@ def main(args) -> int:
         body = [ln for ln in section.splitlines() if not ln.startswith("<!--") and not ln.startswith("## ")]
         card.write_text(text + "\n\n## Benchmark (bench-cyclegan)\n" + "\n".join(body).strip("\n") + "\n")
     if args.write:
-        write_section(Path(args.write), section, tag="cyclegan")
+        write_section(Path(args.write), section, tag=tag)
         print(f"wrote {args.write}", file=sys.stderr)
     return 0

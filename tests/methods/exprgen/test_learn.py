@@ -98,6 +98,28 @@ def test_retrieve_picks_the_same_class_nearest_in_normalised_space():
     np.testing.assert_allclose(L.feature_scale(np.array([[1.0, -4.0]] * 3 + [[0.0, 0.0]]), q=100), [1.0, 4.0])
 
 
+def test_single_reach_is_how_far_one_control_alone_moves_each_feature():
+    # pose 0 neutral; poses 1-3 move one control each (2 at two strengths); pose 4 mixes both and
+    # moves the features further than either alone: it does not count
+    values = np.array([[0, 0], [1, 0], [0, 0.5], [0, 1], [1, 1]], np.float64)
+    feats = np.array([[0, 0], [0.3, -0.02], [0.0, -0.1], [0.01, -0.2], [0.9, -0.9]], np.float64)
+    np.testing.assert_allclose(L.single_reach(feats, values), [0.3, 0.2], rtol=1e-6)
+    # no single-control pose: the percentile spread over all poses
+    mixed = np.array([[0, 0], [1, 1], [0.5, 0.5]], np.float64)
+    np.testing.assert_allclose(L.single_reach(feats[[0, 4, 4]], mixed), L.feature_scale(feats[[0, 4, 4]]))
+
+
+def test_human_reach_is_the_largest_single_coefficient_change_on_ict():
+    from mimic.addon.methods.exprgen import features as F   # noqa: PLC0415
+    from mimic.addon.channels import INDEX   # noqa: PLC0415
+    reach = F.coefficient_reach()
+    one = F.coefficient_features(np.eye(52))
+    np.testing.assert_allclose(reach, np.abs(one).max(0), rtol=1e-6)
+    # the jaw is what opens the mouth farthest, a blink what closes an eye
+    assert np.argmax(np.abs(one[:, F.F_INDEX["mouth_opening"]])) == INDEX["jawOpen"]
+    assert np.argmax(np.abs(one[:, F.F_INDEX["eyelid_opening_left"]])) == INDEX["eyeBlinkLeft"]
+
+
 def test_character_classes_by_nearest_bank_centroid():
     bank = {"features": np.array([[0.0, 0.0], [0.1, 0.0], [2.0, 0.0], [2.2, 0.0], [0.0, -2.0]]),
             "classes": np.array([6, 6, 3, 3, 4]), "scale": np.array([2.0, 2.0]), "class_names": np.array(EMOTIONS)}
