@@ -156,8 +156,8 @@ def main():
             rows.append(row)
         note = X.caption(rows[0].shape[1], [
             (f"cyclegan: model {args.model.name} ({_trained_on(args.model)}); the frames shown are held out;", (200, 200, 200)),
-            (f"projection residual median {report['cyclegan'].get('projection_residual_median', 0):.2f} of the "
-             f"displacement; network {report['cyclegan'].get('network_ms_per_frame')} ms a frame; fold guard moved "
+            (f"projection residual {report['cyclegan'].get('projection_residual_median', 0):.2f} of the "
+             f"displacement; network {report['cyclegan'].get('network_ms_per_frame')} ms/frame; fold guard: "
              f"{report['cyclegan'].get('unfolded_frames')} of {report['cyclegan'].get('frames')} frames", (200, 200, 200))])
         sep = np.full((2, rows[0].shape[1], 3), 20, np.uint8)
         out = []
