@@ -193,7 +193,8 @@ def test_sigterm_and_sigint_while_saving_remove_the_temporaries(tmp_path):
         proc = _saver(tmp_path, blend, out)
         _wait_for(proc, "saved")
         proc.send_signal(sig)
-        assert proc.wait(30) == 3                            # KeyboardInterrupt reached the script
+        proc.communicate(timeout=60)       # reads the rest of its stdout: a full pipe must not stall its exit
+        assert proc.returncode == 3                           # KeyboardInterrupt reached the script
         assert temporaries(tmp_path) == [], sig
         assert atomic.blend_ok(out)
 
