@@ -98,8 +98,10 @@ class BasisGenerator(nn.Module):
         return self.lo + self.span * torch.sigmoid(self.encoder(x))
 
     def forward(self, x):
+        # a MatMul on the flattened maps, not an einsum: exported, onnxruntime runs it 2.3 times as fast on
+        # one thread (65 controls at 128 px: 0.96 against 2.19 ms, measured 2026-12-21)
         w = self.coefficients(x)
-        return self.offset + torch.einsum("nc,cxyz->nxyz", w, self.basis)
+        return self.offset + (w @ self.basis.reshape(len(self.basis), -1)).reshape(-1, *self.basis.shape[1:])
 
 
 class PatchDiscriminator(nn.Module):
