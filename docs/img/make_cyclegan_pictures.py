@@ -21,9 +21,7 @@ trained on two real actors' footage, which barely moves the koala on this synthe
 caption says which model it is).
 """
 import argparse
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -129,15 +127,7 @@ def main():
     args = ap.parse_args()
     if not args.train_minutes and not (args.model / "generator.onnx").exists():
         sys.exit(f"no cyclegan model in {args.model}: give --train-minutes M (see this script's docstring)")
-    t_start = time.perf_counter()
-
-    def log(msg):
-        print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", flush=True)
-
-    work = args.keep or Path(tempfile.mkdtemp(prefix="mimic-cyclegan-pictures-"))
-    frames_dir = work / "actor"
-    frames_dir.mkdir(parents=True, exist_ok=True)
-    try:
+    with X.picture_run(args.keep, "mimic-cyclegan-pictures-") as (work, frames_dir, log):
         if args.train_minutes:
             train(work, args.model, args.train_minutes, log)
         actor = X.actor_frames(frames_dir, args.keep is not None, log)
@@ -165,9 +155,6 @@ def main():
             out += [r, sep]
         X.write_png(OUT, np.concatenate(out[:-1], axis=0))
         log(f"wrote {OUT}")
-    finally:
-        if args.keep is None:
-            shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

@@ -27,6 +27,7 @@ at the end); a second run with the same DIR reuses the frames and the trained mo
 ExprGen runs with *Keep Held Expression* off (``OPTIONS`` below says why).
 """
 import argparse
+import contextlib
 import math
 import shutil
 import sys
@@ -289,19 +290,30 @@ def write_png(path: Path, image: np.ndarray) -> None:
     cv2.imwrite(str(path), (image // 4) * 4 + 2, [cv2.IMWRITE_PNG_COMPRESSION, 9])
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--keep", type=Path, help="keep the frames, tracks and caches in this folder")
-    args = ap.parse_args()
+@contextlib.contextmanager
+def picture_run(keep: Path | None, prefix: str):
+    """(work folder, its ``actor`` frames folder, a timed ``log``) for a picture script's run: ``keep``
+    (``--keep``) or a temporary folder, removed at the end unless kept."""
     t_start = time.perf_counter()
 
     def log(msg):
         print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", flush=True)
 
-    work = args.keep or Path(tempfile.mkdtemp(prefix="mimic-exprgen-pictures-"))
+    work = keep or Path(tempfile.mkdtemp(prefix=prefix))
     frames_dir = work / "actor"
     frames_dir.mkdir(parents=True, exist_ok=True)
     try:
+        yield work, frames_dir, log
+    finally:
+        if keep is None:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--keep", type=Path, help="keep the frames, tracks and caches in this folder")
+    args = ap.parse_args()
+    with picture_run(args.keep, "mimic-exprgen-pictures-") as (work, frames_dir, log):
         actor = actor_frames(frames_dir, args.keep is not None, log)
         tracks = api.track(frames_dir, fps=FPS)
         track = tracks.main_track()
@@ -314,9 +326,6 @@ def main():
         write_png(OUT_LIBRARY, contact_sheet(thumbs, labels))
         for p in (OUT_GRID, OUT_LIBRARY):
             log(f"wrote {p.relative_to(ROOT)} ({p.stat().st_size // 1024} KB)")
-    finally:
-        if args.keep is None:
-            shutil.rmtree(work, ignore_errors=True)
 
 
 if __name__ == "__main__":

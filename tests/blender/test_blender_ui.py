@@ -7,6 +7,7 @@ retargeting is tested in test_retarget_blender.py.
 """
 from __future__ import annotations
 
+import contextlib
 from types import SimpleNamespace
 
 import numpy as np
@@ -17,7 +18,7 @@ bpy = pytest.importorskip("bpy", reason="bpy (Blender as a Python module) is not
 import mimic  # noqa: E402
 from mimic.addon.channels import ARKIT_52, INDEX  # noqa: E402
 from mimic.addon.io.tracks import Tracks  # noqa: E402
-from support import registered_scene, synthetic_track  # noqa: E402
+from support import SHARED, need, registered_scene, synthetic_track  # noqa: E402
 
 N = 20
 FPS = 30.0
@@ -154,6 +155,24 @@ class FakeLayout:
     def label(self, **kw):
         check_icon(kw)
         self.calls.append(("label", kw.get("text", "")))
+
+
+@contextlib.contextmanager
+def koala_target(method: str):
+    """koala.blend opened, the add-on registered, koala the active target with ``method``; on leaving,
+    the add-on unregistered and the session state forgotten (the Character-panel tests' set-up)."""
+    from mimic.operators import state
+    path = need(SHARED / "characters" / "koala.blend", "the shared test characters")
+    bpy.ops.wm.open_mainfile(filepath=str(path))
+    mimic.register()
+    obj = bpy.data.objects["koala"]
+    bpy.context.view_layer.objects.active = obj
+    obj.select_set(True)
+    assert bpy.ops.mimic.target_add() == {"FINISHED"}
+    bpy.context.scene.mimic.targets[0].method = method
+    yield obj
+    mimic.unregister()
+    state.forget_all()
 
 
 def draw_all(context):

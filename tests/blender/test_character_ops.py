@@ -14,7 +14,7 @@ bpy = pytest.importorskip("bpy", reason="bpy (Blender as a Python module) is not
 
 import mimic  # noqa: E402
 from support import SHARED, need  # noqa: E402
-from test_blender_ui import ESC, TIMER, FakeOperator, draw_all  # noqa: E402
+from test_blender_ui import ESC, TIMER, FakeOperator, draw_all, koala_target  # noqa: E402
 
 from mimic.addon.methods.exprgen import library as lib  # noqa: E402
 
@@ -29,21 +29,11 @@ KOALA = {**GIVEN, "brow_inner_left": 394, "brow_inner_right": 1660, "brow_outer_
 @pytest.fixture
 def koala():
     """koala.blend opened, the add-on registered, koala the active target with ExprGen (small library)."""
-    from mimic.operators import state
-    path = need(SHARED / "characters" / "koala.blend", "the shared test characters")
-    bpy.ops.wm.open_mainfile(filepath=str(path))
-    mimic.register()
-    obj = bpy.data.objects["koala"]
-    bpy.context.view_layer.objects.active = obj
-    obj.select_set(True)
-    assert bpy.ops.mimic.target_add() == {"FINISHED"}
-    item = bpy.context.scene.mimic.targets[0]
-    item.method = "exprgen"
-    item.options.exprgen.samples = 12
-    item.options.exprgen.hidden = 8
-    yield obj
-    mimic.unregister()
-    state.forget_all()
+    with koala_target("exprgen") as obj:
+        item = bpy.context.scene.mimic.targets[0]
+        item.options.exprgen.samples = 12
+        item.options.exprgen.hidden = 8
+        yield obj
 
 
 def scene_snapshot(obj):

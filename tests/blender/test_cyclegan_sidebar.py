@@ -11,24 +11,13 @@ import pytest
 bpy = pytest.importorskip("bpy", reason="bpy (Blender as a Python module) is not installed in this Python")
 
 import mimic  # noqa: E402
-from support import SHARED, need  # noqa: E402
-from test_blender_ui import ESC, TIMER, FakeOperator, draw_all  # noqa: E402
+from test_blender_ui import ESC, TIMER, FakeOperator, draw_all, koala_target  # noqa: E402
 
 
 @pytest.fixture
 def koala(obama_tracks):
-    from mimic.operators import state
-    path = need(SHARED / "characters" / "koala.blend", "the shared test characters")
-    bpy.ops.wm.open_mainfile(filepath=str(path))
-    mimic.register()
-    obj = bpy.data.objects["koala"]
-    bpy.context.view_layer.objects.active = obj
-    obj.select_set(True)
-    assert bpy.ops.mimic.target_add() == {"FINISHED"}
-    bpy.context.scene.mimic.targets[0].method = "cyclegan"
-    yield obj
-    mimic.unregister()
-    state.forget_all()
+    with koala_target("cyclegan") as obj:
+        yield obj
 
 
 def _operator(tmp_path, **kw):
